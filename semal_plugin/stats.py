@@ -1,0 +1,40 @@
+"""PoolStats: what strategies see of a trained field, one row per region (../shared/DESIGN.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+NEEDS = frozenset({"entropy", "features", "centroids", "views"})
+
+
+@dataclass
+class ViewStats:
+    """ViewAL's cross-view quantities (REFERENCE.md, "ViewAL"), per region."""
+
+    view_entropy: np.ndarray  # [R] mean over the region of the pixel view entropy
+    view_divergence: np.ndarray  # [R] mean over the region of the pixel view divergence
+    # overlap[a, b] = fraction of region a's (sampled) pixels that project into region b of another
+    # frame and pass the occlusion test; a scipy.sparse CSR matrix [R, R], zero diagonal.
+    overlap: object
+
+
+@dataclass
+class PoolStats:
+    """Per-region arrays; a field is None when the strategy did not declare it needed it."""
+
+    frames: np.ndarray  # [R] training-frame position (0..n_train-1) of each region
+    sizes: np.ndarray  # [R] pixel count
+    labelled: np.ndarray  # [R] bool, already in the labelled pool
+    entropy: np.ndarray | None = None  # [R] mean pixel entropy -sum p log p (nats), paper Eq. 4
+    features: np.ndarray | None = None  # [R, F] mean rendered feature (logits by default)
+    centroids: np.ndarray | None = None  # [R, 3] mean back-projected point o + D(r) d, metres
+    views: ViewStats | None = None
+
+    @property
+    def num_regions(self) -> int:
+        return int(self.frames.shape[0])
+
+    def unlabelled_ids(self) -> np.ndarray:
+        return np.flatnonzero(~self.labelled)
