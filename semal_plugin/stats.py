@@ -38,3 +38,27 @@ class PoolStats:
 
     def unlabelled_ids(self) -> np.ndarray:
         return np.flatnonzero(~self.labelled)
+
+
+def sample_region_pixels(regions_maps: np.ndarray, num_regions: int, per_region: int | None, rng: np.random.Generator):
+    """Pixels to score: all of them, or a seeded uniform subset of `per_region` pixels per region
+    (all pixels of smaller regions). Returns (frame, row, col, region) index arrays.
+
+    Estimator: the region means of entropy, features and points are then sample means of a simple
+    random sample without replacement, unbiased for the full-region means, with standard error
+    sigma / sqrt(m) * sqrt((n - m) / (n - 1)) for a region of n pixels and m samples.
+    """
+    flat = regions_maps.reshape(-1)
+    if per_region is None:
+        keep = np.arange(flat.shape[0])
+    else:
+        # Sort pixels by (region, random key) and keep the first `per_region` of each region.
+        order = np.lexsort((rng.random(flat.shape[0]), flat))
+        sorted_regions = flat[order]
+        starts = np.searchsorted(sorted_regions, np.arange(num_regions))
+        rank = np.arange(flat.shape[0]) - starts[sorted_regions]
+        keep = np.sort(order[rank < per_region])
+    n, h, w = regions_maps.shape
+    f, rem = np.divmod(keep, h * w)
+    r, c = np.divmod(rem, w)
+    return f, r, c, flat[keep]
