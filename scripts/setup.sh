@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Set up semal-plugin in ./.venv: the system library Open3D needs, torch, then the package.
+# Idempotent: a second run installs nothing new. TORCH_SPEC overrides the torch requirement.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q libusb-1.0-0 >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q libusb-1.0-0 >/dev/null; }
+  else
+    echo "semal-plugin needs the system library libusb-1.0 for Open3D: install it (Debian/Ubuntu: sudo apt-get install libusb-1.0-0) and run scripts/setup.sh again." >&2
+    exit 1
+  fi
+fi
+
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+# torch first and pinned: on this CPU machine kind 2.13.0 is a local CPU wheel; an unpinned torch
+# would pull a multi-GB CUDA build from the registry. On a GPU machine the same pin gets CUDA.
+if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
+  .venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}"
+fi
+.venv/bin/python -m pip install -q -e ".[test]"
