@@ -227,10 +227,14 @@ def _curves_png(curves: dict[str, dict[str, Curve]]) -> bytes:
     fig = Figure(figsize=(5.0 * len(curves), 4.0), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, len(curves), squeeze=False)[0]
+    # One colour per strategy across all panels.
+    colour = {s: f"C{i % 10}" for i, s in enumerate(sorted({s for c in curves.values() for s in c}, key=_strategy_key))}
     for ax, (gran, by_strat) in zip(axes, curves.items()):
         for name, c in by_strat.items():
             ax.errorbar(100 * c.fractions, 100 * c.miou, yerr=100 * c.std, marker="o", ms=4, capsize=3,
-                        label=f"{display(name)} (n={len(c.seeds)})")
+                        color=colour[name], label=f"{display(name)} (n={len(c.seeds)})")
+        if BASELINE in by_strat:  # the level Table 1 asks every strategy to reach
+            ax.axhline(100 * by_strat[BASELINE].miou[-1], color=colour[BASELINE], ls=":", lw=1)
         ax.set_xlabel("labelled pixels (%)")
         ax.set_ylabel("mIoU (%)")
         ax.set_title(f"{gran} selection")
