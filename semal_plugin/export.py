@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 import os
 import re
 import sys
@@ -310,7 +311,9 @@ def export_run(
 
     run_dir = Path(run_dir)
     k = resolve_round(run_dir, round)
-    run = open_run(run_dir, device=resolve_device(device))
+    run = open_run(run_dir)
+    # The export's device wins over the one recorded at training time (a GPU run viewed on a laptop).
+    run.config = replace(run.config, device=str(resolve_device(device)))
     out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
     export_selection(
         run.scene, run.regions.maps, run.selected(k), run.field(k), out_dir, max_points=max_points,
