@@ -1,0 +1,126 @@
+"""Semantic-NeRF (Zhi et al. 2021), the field trained in the paper (REFERENCE.md "Semantic-NeRF").
+
+`paper` is the reference model exactly: positional encodings of 10 (xyz / scene scale 10) and 4
+(view direction) frequencies, an 8x256 ReLU trunk with the input re-concatenated after layer
+index 4, density 256->1, feature 256->256 (linear) + view encoding -> 128 ReLU -> RGB (sigmoid),
+a view-independent semantic head 256->128 ReLU -> C from the trunk, identical separate coarse
+and fine networks, 64 stratified + 128 importance samples, sigma noise std 1, loss
+MSE_c + MSE_f + 0.04 (CE_c + CE_f), Adam 5e-4 decayed by 0.1^(step/250000), 1024 rays a step from
+one random image, 100k steps at 320x240 (a GPU run).
+
+`fast` and `tiny` are the CPU presets: a smaller network of the same shape and encoding, one
+network with samples placed only in the first occupied band of a sensor-depth occupancy grid
+(`depth_guided`), an L1 depth loss, rays from all training images with a share drawn from
+labelled pixels. Each departure is a named VolumetricConfig option (semal_plugin.volumetric).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+
+
+@dataclass(frozen=True)
+class SemanticNeRFConfig(VolumetricConfig):
+    pos_freqs: int = 10  # 3 + 3*2*10 = 63 input dims
+    dir_freqs: int = 4  # 3 + 3*2*4 = 27 input dims
+    scene_scale: float = 10.0  # xyz is divided by this before encoding (reference: 10)
+    depth: int = 8
+    width: int = 256
+    skips: tuple[int, ...] = (4,)  # re-concatenate the encoded input after these layer indices
+    rgb_width: int = 128  # view branch: (width + dir enc) -> rgb_width -> 3
+    semantic_width: int = 128  # semantic head: width -> semantic_width -> C
+
+
+def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
+    """NeRF's embedding [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x), cos(2^(L-1) x)], [M, 3+6L]."""
+    freqs = 2.0 ** torch.arange(n_freqs, device=x.device, dtype=x.dtype)
+    xf = x[:, None, :] * freqs[None, :, None]  # [M, L, 3]
+    sc = torch.stack([torch.sin(xf), torch.cos(xf)], 2)  # [M, L, 2, 3]: NeRF's sin, cos order per band
+    return torch.cat([x, sc.reshape(len(x), -1)], -1)
+
+
+class SemanticNeRFNet(nn.Module):
+    """One Semantic-NeRF MLP (coarse or fine). Layer names follow the reference implementation."""
+
+    def __init__(self, cfg: SemanticNeRFConfig, num_classes: int):
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        self.in_pts = 3 + 6 * cfg.pos_freqs
+        self.in_dir = 3 + 6 * cfg.dir_freqs
+        layers = [nn.Linear(self.in_pts, w)]
+        for i in range(1, cfg.depth):
+            layers.append(nn.Linear(w + (self.in_pts if i - 1 in cfg.skips else 0), w))
+        self.pts_linears = nn.ModuleList(layers)
+        self.alpha_linear = nn.Linear(w, 1)
+        self.feature_linear = nn.Linear(w, w)
+        self.views_linear = nn.Linear(w + self.in_dir, cfg.rgb_width)
+        self.rgb_linear = nn.Linear(cfg.rgb_width, 3)
+        self.semantic_linear = nn.Sequential(
+            nn.Linear(w, cfg.semantic_width), nn.ReLU(inplace=True), nn.Linear(cfg.semantic_width, num_classes)
+        )
+
+    def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
+        r, s, _ = points.shape
+        x = positional_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
+        h = x
+        for i, layer in enumerate(self.pts_linears):
+            h = F.relu(layer(h), inplace=True)
+            if i in self.cfg.skips:
+                h = torch.cat([x, h], -1)
+        sigma = self.alpha_linear(h).reshape(r, s)
+        logits = self.semantic_linear(h).reshape(r, s, -1)
+        feature = self.feature_linear(h)
+        # views_linear on cat([feature, enc(dir)]): the direction part is the same for all samples of
+        # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
+        wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
+        per_ray = F.linear(positional_encoding(viewdirs, self.cfg.dir_freqs), wd, self.views_linear.bias)
+        hv = F.relu((F.linear(feature, wf).reshape(r, s, -1) + per_ray[:, None, :]), inplace=True)
+        rgb = torch.sigmoid(self.rgb_linear(hv))
+        return sigma, rgb, logits
+
+    def flops_per_sample(self) -> int:
+        """Forward FLOPs per sample (2*in*out per linear layer), without the per-ray direction part."""
+        return 2 * sum(
+            m.in_features * m.out_features for m in self.modules() if isinstance(m, nn.Linear) and m is not self.views_linear
+        ) + 2 * self.cfg.width * self.cfg.rgb_width
+
+    def flops_per_ray(self) -> int:
+        return 2 * self.in_dir * self.cfg.rgb_width
+
+
+# CPU departures shared by the small presets (see the module docstring); measured in bench_fields.
+_CPU = dict(
+    n_fine=0,
+    sigma_noise_std=0.0,
+    depth_guided=True,
+    depth_weight=0.1,
+    images_per_step=0,
+    labelled_ray_fraction=0.25,
+    skips=(),
+)
+
+
+class SemanticNeRF(VolumetricField):
+    name = "semantic_nerf"
+    config_class = SemanticNeRFConfig
+    preset_configs = {
+        "tiny": SemanticNeRFConfig(
+            steps=200, n_coarse=8, depth=2, width=32, rgb_width=16, semantic_width=32, lr=2e-3, lr_decay_steps=200,
+            image_width=48, **_CPU,
+        ),
+        "fast": SemanticNeRFConfig(
+            steps=1500, n_coarse=12, depth=4, width=128, rgb_width=64, semantic_width=64, lr=1e-3, lr_decay_steps=1500,
+            image_width=160, **_CPU,
+        ),
+        "paper": SemanticNeRFConfig(),
+    }
+
+    def build_network(self) -> nn.Module:
+        return SemanticNeRFNet(self.config, self.num_classes)

@@ -1,0 +1,546 @@
+"""The shared training loop and renderer for volumetric semantic fields (`VolumetricField`).
+
+An adapter that is "a point network + NeRF volume rendering" plugs in by subclassing:
+
+    @dataclass(frozen=True)
+    class MyConfig(VolumetricConfig):          # network options; inherit sampling/training ones
+        width: int = 64
+
+    class MyField(VolumetricField):
+        name = "my_field"
+        config_class = MyConfig
+        preset_configs = {"tiny": MyConfig(...), "fast": MyConfig(...), "paper": MyConfig(...)}
+
+        def build_network(self) -> nn.Module:  # called once per network (coarse, and fine if any)
+            return MyNet(self.config, self.num_classes, self.bounds)
+
+- Presets are named instances of the config dataclass; `FieldModel.presets` is derived from the keys
+  of `preset_configs`. `create(scene, preset, device, seed, config=None)` takes a preset name or an
+  explicit config (e.g. `dataclasses.replace(MyField.preset_configs["fast"], steps=10)`).
+- The point network contract: `forward(points [R,S,3], viewdirs [R,3]) -> (raw_sigma [R,S],
+  rgb [R,S,3] in [0,1], logits [R,S,C])`; `points` are world coordinates (normalise inside the net,
+  e.g. with `self.bounds`, [2,3] world box known before `build_network` runs), `viewdirs` unit
+  vectors, one per ray. The base adds sigma noise (training) and applies
+  `config.density_activation` (relu: Semantic-NeRF). A network may define `flops_per_sample()`
+  and `flops_per_ray()` (per-ray work such as a view-direction layer); otherwise 2*in*out of every
+  nn.Linear is counted per sample (used by bench_fields).
+- Optional hooks: `make_optimizer(params)` (default: Adam at config.lr; a param group may carry
+  "lr_scale", which the lr schedule multiplies in) and `extra_loss()` (a regulariser added to every
+  step's loss; default none).
+- The base owns: ray sampling from the training frames (seeded torch.Generator: same seed, same
+  weights on the CPU), stratified + importance sampling, depth-guided sampling through an
+  `OccupancyGrid`, compositing, losses, the lr schedule, the rich progress bar, chunked
+  rendering, checkpoints (`save`/`load`) and `export_onnx`.
+
+Faithful Semantic-NeRF behaviour (REFERENCE.md "Semantic-NeRF") is what the config defaults give;
+every CPU-friendly departure is a named option that is off by default:
+`depth_guided` (samples only in the first occupied band of a grid built once from the training
+frames' sensor depth), `depth_weight` (L1 loss to sensor depth), `labelled_ray_fraction` and
+`class_balanced` (labelled rays in every batch, optionally drawn class-uniformly), and
+`images_per_step` (1 = ONE random image per step as in the paper, 0 = any training pixel).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from abc import abstractmethod
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import ClassVar, Literal
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .errors import InputError
+from .field import FieldModel, RenderOutput, TrainStats
+from .rays import pixel_rays
+from .rendering import OccupancyGrid, alpha_weights, composite, render_depth, sample_pdf, stratified_samples
+from .scene import Scene
+
+CHECKPOINT_FORMAT = "semal_plugin.volumetric/1"
+
+
+@dataclass(frozen=True)
+class VolumetricConfig:
+    """Training and sampling options; the defaults are Semantic-NeRF's (REFERENCE.md)."""
+
+    # Optimisation: Adam 5e-4, lr = lr * lr_decay_rate ** (step / lr_decay_steps), 1024 rays a step.
+    steps: int = 100_000
+    rays_per_step: int = 1024
+    images_per_step: int = 1  # 1: all rays of a step from ONE random training image (paper); 0: any pixel
+    lr: float = 5e-4
+    lr_decay_rate: float = 0.1
+    lr_decay_steps: int = 250_000
+    semantic_weight: float = 0.04  # loss = MSE_c + MSE_f + 0.04 (CE_c + CE_f)
+    # Sampling: 64 stratified coarse + 128 importance fine samples, a separate fine network.
+    n_coarse: int = 64
+    n_fine: int = 128
+    sigma_noise_std: float = 1.0  # added to raw density while training
+    density_activation: Literal["relu", "softplus", "exp"] = "relu"
+    # CPU departures (all off by default = faithful).
+    depth_guided: bool = False  # sample only the first occupied band of a sensor-depth grid
+    grid_resolution: int = 128  # voxels along the longest scene extent
+    grid_dilation: int = 1  # voxels of dilation around observed surface points
+    depth_weight: float = 0.0  # weight of the L1 loss between rendered and sensor depth (metres)
+    labelled_ray_fraction: float = 0.0  # share of every batch drawn from labelled pixels
+    class_balanced: bool = False  # draw those labelled rays class-uniformly (rare classes)
+    # Engineering.
+    image_width: int = 320  # working width the preset is meant for (the controller may resize to it)
+    chunk: int = 8192  # rays per rendering chunk
+    compile: bool = False  # torch.compile the point network (silent fallback to eager)
+
+
+def scene_points(scene: Scene, frames: np.ndarray, max_points: int = 4_000_000) -> np.ndarray | None:
+    """World points back-projected from the sensor depth of `frames` ([P,3] float32), or None.
+
+    A regular pixel stride keeps at most ~max_points points; `o + z d` is the point because ray
+    directions have unit camera-z (semal_plugin.rays).
+    """
+    if scene.depths is None:
+        return None
+    w, h = scene.image_size
+    stride = max(1, int(np.ceil(np.sqrt(len(frames) * w * h / max_points))))
+    v, u = np.meshgrid(np.arange(0, h, stride), np.arange(0, w, stride), indexing="ij")
+    out = []
+    for f in frames:
+        z = scene.depths[f][v, u].ravel()
+        ok = z > 0
+        if not ok.any():
+            continue
+        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], u.ravel()[ok], v.ravel()[ok])
+        out.append(o + d * z[ok, None])
+    return np.concatenate(out).astype(np.float32) if out else None
+
+
+def scene_bounds(scene: Scene, frames: np.ndarray, points: np.ndarray | None) -> np.ndarray:
+    """[2, 3] world box of the scene: observed points when there is depth, else every frame's view
+    frustum cut at `far` (corner rays), which is loose but always contains the visible scene."""
+    if points is not None and len(points):
+        return np.stack([points.min(0), points.max(0)]).astype(np.float32)
+    w, h = scene.image_size
+    pts = []
+    for f in frames:
+        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], np.array([0, w - 1, 0, w - 1]), np.array([0, 0, h - 1, h - 1]))
+        pts += [o, o + d * scene.near, o + d * scene.far]
+    pts = np.concatenate(pts)
+    return np.stack([pts.min(0), pts.max(0)]).astype(np.float32)
+
+
+def linear_flops(module: nn.Module) -> int:
+    """Forward FLOPs of one sample through every nn.Linear of a module: sum of 2*in*out."""
+    return sum(2 * m.in_features * m.out_features for m in module.modules() if isinstance(m, nn.Linear))
+
+
+def _activate(raw: torch.Tensor, kind: str) -> torch.Tensor:
+    if kind == "relu":
+        return F.relu(raw)
+    if kind == "softplus":
+        return F.softplus(raw)
+    return torch.exp(raw.clamp(max=15.0))  # "exp": instant-NGP style, clamped against overflow
+
+
+class _Batch:
+    """One step's rays and targets (all tensors on the field's device)."""
+
+    __slots__ = ("origins", "dirs", "rgb", "labels", "depth")
+
+    def __init__(self, origins, dirs, rgb, labels, depth):
+        self.origins, self.dirs, self.rgb, self.labels, self.depth = origins, dirs, rgb, labels, depth
+
+
+class _TrainingData:
+    """The training frames on the device, and the ray samplers over them."""
+
+    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device):
+        ids = scene.train_ids
+        n, h, w = labels.shape
+        if n != len(ids) or (w, h) != scene.image_size:
+            raise ValueError(f"labels {labels.shape} do not match {len(ids)} training frames of {scene.image_size}")
+        self.n, self.h, self.w = n, h, w
+        self.images = torch.from_numpy(np.ascontiguousarray(scene.images[ids])).to(device).reshape(-1, 3)
+        self.labels = torch.from_numpy(labels.astype(np.int64)).to(device).reshape(-1)
+        self.depths = None
+        if scene.depths is not None:
+            self.depths = torch.from_numpy(scene.depths[ids].astype(np.float32)).to(device).reshape(-1)
+        self.K = torch.from_numpy(scene.intrinsics[ids].astype(np.float32)).to(device)
+        self.c2w = torch.from_numpy(scene.poses[ids].astype(np.float32)).to(device)
+        # Labelled pixels grouped by class, for labelled / class-balanced ray draws.
+        flat = torch.nonzero(self.labels >= 0).squeeze(1)
+        cls = self.labels[flat]
+        order = torch.argsort(cls, stable=True)
+        self.labelled = flat[order]
+        counts = torch.bincount(cls, minlength=1) if len(cls) else torch.zeros(1, dtype=torch.long, device=device)
+        self.class_counts = counts[counts > 0]
+        starts = torch.cumsum(counts, 0) - counts
+        self.class_starts = starts[counts > 0]
+
+    def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rays through flat pixel indices (frame * H * W + v * W + u), pixel centres at +0.5."""
+        f = flat // (self.h * self.w)
+        pix = flat % (self.h * self.w)
+        v = (pix // self.w).to(torch.float32) + 0.5
+        u = (pix % self.w).to(torch.float32) + 0.5
+        K = self.K[f]
+        cam = torch.stack([(u - K[:, 0, 2]) / K[:, 0, 0], (v - K[:, 1, 2]) / K[:, 1, 1], torch.ones_like(u)], -1)
+        c2w = self.c2w[f]
+        dirs = torch.einsum("rij,rj->ri", c2w[:, :3, :3], cam)
+        return c2w[:, :3, 3].contiguous(), dirs
+
+    def sample(self, cfg: VolumetricConfig, gen: torch.Generator) -> _Batch:
+        dev = self.labels.device
+        r = cfg.rays_per_step
+        n_lab = int(round(cfg.labelled_ray_fraction * r)) if len(self.labelled) else 0
+        n_any = r - n_lab
+        hw = self.h * self.w
+        if cfg.images_per_step > 0:
+            k = min(cfg.images_per_step, n_any) if n_any else 0
+            frames = torch.randint(self.n, (k,), generator=gen, device=dev)
+            frames = frames.repeat_interleave(-(-n_any // max(k, 1)))[:n_any]
+            flat = frames * hw + torch.randint(hw, (n_any,), generator=gen, device=dev)
+        else:
+            flat = torch.randint(self.n * hw, (n_any,), generator=gen, device=dev)
+        if n_lab:
+            if cfg.class_balanced:
+                c = torch.randint(len(self.class_counts), (n_lab,), generator=gen, device=dev)
+                u = torch.rand(n_lab, generator=gen, device=dev)
+                pos = self.class_starts[c] + (u * self.class_counts[c]).long().clamp(max=self.class_counts[c] - 1)
+            else:
+                pos = torch.randint(len(self.labelled), (n_lab,), generator=gen, device=dev)
+            flat = torch.cat([flat, self.labelled[pos]])
+        o, d = self.rays(flat)
+        depth = self.depths[flat] if self.depths is not None else None
+        return _Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth)
+
+
+class VolumetricField(FieldModel):
+    """FieldModel for point networks rendered with NeRF volume rendering (see the module docstring)."""
+
+    config_class: ClassVar[type[VolumetricConfig]] = VolumetricConfig
+    preset_configs: ClassVar[dict[str, VolumetricConfig]] = {}
+
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        if "preset_configs" in cls.__dict__:
+            cls.presets = tuple(cls.preset_configs)
+
+    def __init__(
+        self,
+        config: VolumetricConfig,
+        num_classes: int,
+        near: float,
+        far: float,
+        bounds: np.ndarray,
+        grid: OccupancyGrid | None,
+        device: torch.device,
+        seed: int,
+    ):
+        self.config = config
+        self.num_classes = int(num_classes)
+        self.near, self.far = float(near), float(far)
+        self.bounds = torch.as_tensor(np.asarray(bounds, dtype=np.float32))  # [2, 3] world box (CPU)
+        self.grid = grid.to(device) if grid is not None else None
+        self.seed = int(seed)
+        self.step = 0
+        self._device = torch.device(device)
+        # Weights from a private, seeded RNG on the CPU: the same seed gives the same field anywhere.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.coarse = self.build_network().to(self._device)
+            self.fine = self.build_network().to(self._device) if config.n_fine > 0 else None
+        self._gen = torch.Generator(device=self._device)
+        self._gen.manual_seed(self.seed)
+        self._optimizer: torch.optim.Optimizer | None = None
+        self._compiled: dict[int, object] = {}
+
+    # ----- what an adapter provides -------------------------------------------------------------
+    @abstractmethod
+    def build_network(self) -> nn.Module:
+        """A new point network (see the module docstring for its forward contract)."""
+
+    def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
+        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999; eps 1e-8 is torch's default)."""
+        return torch.optim.Adam(params, lr=self.config.lr)
+
+    def extra_loss(self) -> torch.Tensor | None:
+        """A regulariser added to each step's loss (none by default)."""
+        return None
+
+    # ----- construction ------------------------------------------------------------------------
+    @classmethod
+    def preset_config(cls, preset: str) -> VolumetricConfig:
+        if preset not in cls.preset_configs:
+            raise InputError(f"unknown preset '{preset}' for model '{cls.name}': choose one of {', '.join(cls.preset_configs)}")
+        return cls.preset_configs[preset]
+
+    @classmethod
+    def create(
+        cls, scene: Scene, preset: str, device: torch.device, seed: int, config: VolumetricConfig | None = None
+    ) -> "VolumetricField":
+        cfg = config if config is not None else cls.preset_config(preset)
+        points = scene_points(scene, scene.train_ids)
+        grid = None
+        if cfg.depth_guided and points is not None:
+            grid = OccupancyGrid.from_points(points, cfg.grid_resolution, cfg.grid_dilation)
+        bounds = scene_bounds(scene, scene.train_ids, points)
+        return cls(cfg, scene.num_classes, scene.near, scene.far, bounds, grid, torch.device(device), seed)
+
+    @property
+    def device(self) -> torch.device:
+        return self._device
+
+    @property
+    def networks(self) -> dict[str, nn.Module]:
+        return {"coarse": self.coarse} | ({"fine": self.fine} if self.fine is not None else {})
+
+    @property
+    def samples_per_ray(self) -> int:
+        """Point-network evaluations per ray: coarse, plus coarse + fine for the fine network (NeRF)."""
+        c, f = self.config.n_coarse, self.config.n_fine
+        return c + (c + f if f > 0 else 0)
+
+    def forward_flops_per_ray(self) -> float:
+        """Forward MLP FLOPs of one ray through every pass (bench_fields' FLOP rate)."""
+
+        def per(net, n):
+            s = net.flops_per_sample() if hasattr(net, "flops_per_sample") else linear_flops(net)
+            r = net.flops_per_ray() if hasattr(net, "flops_per_ray") else 0
+            return n * s + r
+
+        c, f = self.config.n_coarse, self.config.n_fine
+        return per(self.coarse, c) + (per(self.fine, c + f) if self.fine is not None else 0)
+
+    # ----- rendering ---------------------------------------------------------------------------
+    def _net(self, net: nn.Module):
+        """The network's forward, compiled when config.compile asks and compilation works."""
+        if not self.config.compile:
+            return net
+        key = id(net)
+        if key not in self._compiled:
+            try:
+                self._compiled[key] = torch.compile(net, dynamic=True)
+            except Exception:  # noqa: BLE001 - no compiler on this machine: eager it is
+                self._compiled[key] = net
+        return self._compiled[key]
+
+    def _eval(self, net, t, origins, dirs, viewdirs, norms, train):
+        pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
+        fn = self._net(net)
+        try:
+            raw, rgb, logits = fn(pts, viewdirs)
+        except Exception:
+            if fn is net:
+                raise
+            self._compiled[id(net)] = net  # compiled graph failed at run time: fall back silently
+            raw, rgb, logits = net(pts, viewdirs)
+        if train and self.config.sigma_noise_std > 0:
+            raw = raw + torch.randn(raw.shape, generator=self._gen, device=raw.device) * self.config.sigma_noise_std
+        w = alpha_weights(_activate(raw, self.config.density_activation), t, norms)
+        return {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
+
+    def _passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool) -> list[dict]:
+        """Coarse pass and, with n_fine > 0, the fine pass over coarse + importance samples (NeRF)."""
+        cfg = self.config
+        norms = dirs.norm(dim=-1)
+        viewdirs = dirs / norms[:, None]
+        if self.grid is not None:
+            t0, t1, _ = self.grid.first_band(origins, dirs, self.near, self.far)
+        else:
+            t0 = torch.full_like(norms, self.near)
+            t1 = torch.full_like(norms, self.far)
+        t = stratified_samples(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
+        out = [self._eval(self.coarse, t, origins, dirs, viewdirs, norms, train)]
+        if self.fine is not None:
+            w = out[0]["weights"].detach()
+            mids = 0.5 * (t[:, 1:] + t[:, :-1])
+            t_f = sample_pdf(mids, w[:, 1:-1], cfg.n_fine, deterministic=not train, generator=self._gen)
+            t_all, _ = torch.sort(torch.cat([t, t_f.detach()], -1), -1)
+            out.append(self._eval(self.fine, t_all, origins, dirs, viewdirs, norms, train))
+        return out
+
+    def render_rays(self, origins: torch.Tensor, directions: torch.Tensor) -> RenderOutput:
+        parts: dict[str, list[torch.Tensor]] = {"rgb": [], "logits": [], "depth": []}
+        with torch.inference_mode():
+            for i in range(0, len(origins), self.config.chunk):
+                o = origins[i : i + self.config.chunk].to(self._device, torch.float32)
+                d = directions[i : i + self.config.chunk].to(self._device, torch.float32)
+                last = self._passes(o, d, train=False)[-1]
+                for k in parts:
+                    parts[k].append(last[k])
+        if not parts["depth"]:
+            z = torch.zeros(0, device=self._device)
+            return RenderOutput(logits=z.reshape(0, self.num_classes), depth=z, rgb=z.reshape(0, 3))
+        cat = {k: torch.cat(v) for k, v in parts.items()}
+        return RenderOutput(logits=cat["logits"], depth=cat["depth"], rgb=cat["rgb"])
+
+    # ----- training ----------------------------------------------------------------------------
+    def _loss(self, passes: list[dict], batch: _Batch) -> torch.Tensor:
+        cfg = self.config
+        lab = batch.labels
+        n_lab = (lab >= 0).sum().clamp(min=1)
+        loss = torch.zeros((), device=self._device)
+        for p in passes:
+            loss = loss + F.mse_loss(p["rgb"], batch.rgb)
+            if cfg.semantic_weight > 0:
+                ce = F.cross_entropy(p["logits"], lab, ignore_index=-1, reduction="sum") / n_lab
+                loss = loss + cfg.semantic_weight * ce
+            if cfg.depth_weight > 0 and batch.depth is not None:
+                ok = batch.depth > 0
+                err = (p["depth"] - batch.depth).abs() * ok
+                loss = loss + cfg.depth_weight * err.sum() / ok.sum().clamp(min=1)
+        extra = self.extra_loss()
+        return loss if extra is None else loss + extra
+
+    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+        cfg = self.config
+        data = _TrainingData(scene, np.asarray(labels), self._device)
+        if self._optimizer is None:
+            self._optimizer = self.make_optimizer([p for n in self.networks.values() for p in n.parameters()])
+        opt = self._optimizer
+        for n in self.networks.values():
+            n.train()
+        t_start = time.perf_counter()
+        loss_value = float("nan")
+        bar = _progress(progress)
+        task = bar.add_task(f"training {self.name}", total=cfg.steps, loss=float("nan"), rays=0.0) if bar else None
+        try:
+            for i in range(cfg.steps):
+                lr = cfg.lr * cfg.lr_decay_rate ** (self.step / cfg.lr_decay_steps)
+                for g in opt.param_groups:
+                    g["lr"] = lr * g.get("lr_scale", 1.0)
+                batch = data.sample(cfg, self._gen)
+                loss = self._loss(self._passes(batch.origins, batch.dirs, train=True), batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                self.step += 1
+                if bar is not None and (i % 10 == 9 or i == cfg.steps - 1):
+                    loss_value = float(loss.detach())
+                    el = time.perf_counter() - t_start
+                    bar.update(task, completed=i + 1, loss=loss_value, rays=(i + 1) * len(batch.rgb) / el)
+            if cfg.steps:
+                loss_value = float(loss.detach())
+        finally:
+            if bar is not None:
+                bar.stop()
+            for n in self.networks.values():
+                n.eval()
+        seconds = time.perf_counter() - t_start
+        rays = cfg.steps * cfg.rays_per_step
+        return TrainStats(
+            steps=cfg.steps,
+            seconds=seconds,
+            rays_per_s=rays / seconds if seconds > 0 else 0.0,
+            samples_per_ray=float(self.samples_per_ray),
+            final_loss=loss_value,
+        )
+
+    # ----- files -------------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        path = Path(path)
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "adapter": self.name,
+            "config": asdict(self.config),
+            "num_classes": self.num_classes,
+            "near": self.near,
+            "far": self.far,
+            "bounds": self.bounds,
+            "grid": self.grid.state() if self.grid is not None else None,
+            "networks": {k: v.state_dict() for k, v in self.networks.items()},
+            "step": self.step,
+            "seed": self.seed,
+        }
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(state, tmp)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path, device: torch.device) -> "VolumetricField":
+        path = Path(path)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except (OSError, RuntimeError, EOFError) as e:
+            raise InputError(f"{path}: not a readable field checkpoint ({e})") from None
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT or state.get("adapter") != cls.name:
+            raise InputError(f"{path}: not a '{cls.name}' checkpoint")
+        known = {f.name for f in fields(cls.config_class)}
+        cfg = cls.config_class(**{k: v for k, v in state["config"].items() if k in known})
+        grid = OccupancyGrid.from_state(state["grid"], "cpu") if state["grid"] is not None else None
+        field = cls(cfg, state["num_classes"], state["near"], state["far"], state["bounds"].numpy(), grid, torch.device(device), state["seed"])
+        for k, net in field.networks.items():
+            net.load_state_dict(state["networks"][k])
+            net.eval()
+        field.step = int(state["step"])
+        field._gen.manual_seed(field.seed + field.step)
+        return field
+
+    def export_onnx(self, path: Path, network: Literal["coarse", "fine"] | None = None) -> None:
+        """Write one point network as ONNX: points [N,3], viewdirs [N,3] (unit) -> sigma [N] (activated,
+        no noise), rgb [N,3], logits [N,C], with a dynamic N. Default: the network that renders (fine
+        if present). Model metadata carries the config, near/far and the network's role as JSON, so
+        an ONNX adapter can rebuild the sampling with semal_plugin.rendering."""
+        import onnx
+
+        name = network or ("fine" if self.fine is not None else "coarse")
+        net = self.networks[name]
+        wrapper = _PointExport(net, self.config.density_activation).eval()
+        pts = torch.zeros(16, 3, device=self._device)
+        dirs = torch.nn.functional.normalize(torch.ones(16, 3, device=self._device), dim=-1)
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.onnx.export(
+            wrapper,
+            (pts, dirs),
+            str(tmp),
+            input_names=["points", "viewdirs"],
+            output_names=["sigma", "rgb", "logits"],
+            dynamic_axes={k: {0: "N"} for k in ("points", "viewdirs", "sigma", "rgb", "logits")},
+            opset_version=17,
+            dynamo=False,
+        )
+        model = onnx.load(str(tmp))
+        meta = {
+            "adapter": self.name,
+            "network": name,
+            "config": json.dumps(asdict(self.config)),
+            "num_classes": str(self.num_classes),
+            "near": repr(self.near),
+            "far": repr(self.far),
+        }
+        for k, v in meta.items():
+            model.metadata_props.add(key=f"semal_plugin.{k}", value=v)
+        onnx.save(model, str(tmp))
+        tmp.replace(path)
+
+
+class _PointExport(nn.Module):
+    """Per-point view of a ray-structured point network, for ONNX export."""
+
+    def __init__(self, net: nn.Module, activation: str):
+        super().__init__()
+        self.net, self.activation = net, activation
+
+    def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
+        raw, rgb, logits = self.net(points[:, None, :], viewdirs)
+        return _activate(raw[:, 0], self.activation), rgb[:, 0], logits[:, 0]
+
+
+def _progress(enabled: bool):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("{task.fields[rays]:,.0f} rays/s"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    bar.start()
+    return bar
