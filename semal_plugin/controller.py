@@ -181,11 +181,13 @@ class OpenRun:
     regions: Regions
     pool_round_of: np.ndarray
 
+    device: str = "auto"
+
     def field(self, k: int) -> FieldModel:
         ckpt = self.run.checkpoint(k)
         if not ckpt.exists():
             raise InputError(f"{ckpt}: round {k} has no trained field")
-        return get_adapter(self.config.model).load(ckpt, resolve_device(self.config.device))
+        return get_adapter(self.config.model).load(ckpt, resolve_device(self.device))
 
     def selected(self, k: int) -> np.ndarray:
         p = self.run.selected_path(k)
@@ -194,12 +196,13 @@ class OpenRun:
         return self.run.load_ids(p)
 
 
-def open_run(path: Path) -> OpenRun:
+def open_run(path: Path, device: str = "auto") -> OpenRun:
+    """Open a run for reading; fields load on `device` (a CUDA-trained run opens on a CPU machine)."""
     run = RunDir(path)
     config = run.read_config()
     regions = Regions.load(run.path / "regions.npz")
     pool = LabelledPool.load(run.path / "pool.npz")
-    return OpenRun(run, config, load_working_scene(config), regions, pool.round_of)
+    return OpenRun(run, config, load_working_scene(config), regions, pool.round_of, device)
 
 
 def evaluate(field: FieldModel, scene: Scene, frames: np.ndarray) -> dict:

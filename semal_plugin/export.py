@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 import os
 import re
 import sys
@@ -33,9 +32,10 @@ import torch
 
 from .atomic import atomic_write_bytes, atomic_write_json
 from .errors import InputError
-from .field import FieldModel, resolve_device
+from .field import FieldModel
 from .rays import pixel_rays
 from .scene import Scene
+from .scoring import pixel_entropy
 
 HIGHLIGHT = np.array([255, 0, 255], dtype=np.uint8)  # selected regions; reserved, no class gets it
 CAMERA_RGB = np.array([128, 128, 128], dtype=np.uint8)
@@ -242,9 +242,7 @@ def default_export_dir(run_dir: Path, round: int) -> Path:
 
 def _entropy_and_class(logits: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     """Pixel entropy -sum p log p (nats, paper Eq. 4) and argmax class, computed on the field's device."""
-    logp = torch.log_softmax(logits.float(), -1)
-    ent = -(logp.exp() * logp).sum(-1)
-    return ent.cpu().numpy(), logits.argmax(-1).cpu().numpy()
+    return pixel_entropy(logits).cpu().numpy(), logits.argmax(-1).cpu().numpy()
 
 
 def export_selection(
@@ -311,9 +309,8 @@ def export_run(
 
     run_dir = Path(run_dir)
     k = resolve_round(run_dir, round)
-    run = open_run(run_dir)
     # The export's device wins over the one recorded at training time (a GPU run viewed on a laptop).
-    run.config = replace(run.config, device=str(resolve_device(device)))
+    run = open_run(run_dir, device=device)
     out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
     export_selection(
         run.scene, run.regions.maps, run.selected(k), run.field(k), out_dir, max_points=max_points,
