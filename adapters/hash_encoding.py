@@ -119,5 +119,38 @@ class HashEncoding(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         idx, w = self.corners(x)
-        feats = self.table[idx.reshape(-1)].view(*idx.shape, self.features_per_level)  # one gather
-        return (feats * w[..., None]).sum(2).reshape(x.shape[0], self.output_dim)
+        return _TrilinearGather.apply(self.table, idx, w).reshape(x.shape[0], self.output_dim)
+
+
+def _gather_rows(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """table[idx] for flat int32 idx, [M, F]. Rows of two float32 are fetched as single 8-byte
+    elements (a float64 view): a 1-D index_select is several times faster than row indexing."""
+    if table.dtype == torch.float32 and table.shape[1] == 2 and table.is_contiguous():
+        return table.view(torch.float64).view(-1).index_select(0, idx).view(torch.float32).view(-1, 2)
+    return table.index_select(0, idx)
+
+
+class _TrilinearGather(torch.autograd.Function):
+    """out[n, l] = sum_c w[n, l, c] table[idx[n, l, c]], with a hand-written backward: one
+    index_add_ of the weighted output gradient into the table, instead of autograd's index_put_
+    (accumulate) of the gathered [N, L, 8, F] block followed by the blend's own backward."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        feats = _gather_rows(table, idx.reshape(-1)).view(*idx.shape, table.shape[1])  # the one gather
+        ctx.save_for_backward(idx, w, table if ctx.needs_input_grad[2] else None)
+        ctx.table_shape = table.shape
+        return (feats * w[..., None]).sum(2)
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        idx, w, table = ctx.saved_tensors
+        flat = idx.reshape(-1).long()  # index_add_ is far slower with int32 indices on the CPU
+        grad_table = grad_w = None
+        if ctx.needs_input_grad[0]:
+            rows = (grad_out[:, :, None, :] * w[..., None]).reshape(flat.shape[0], -1)
+            grad_table = grad_out.new_zeros(ctx.table_shape).index_add_(0, flat, rows)
+        if ctx.needs_input_grad[2]:  # only when the input points themselves need gradients
+            feats = _gather_rows(table, idx.reshape(-1)).view(*idx.shape, -1)
+            grad_w = (feats * grad_out[:, :, None, :]).sum(-1)
+        return grad_table, None, grad_w

@@ -67,3 +67,21 @@ def test_gradient_reaches_exactly_the_eight_corners_per_level():
     for level in range(enc.num_levels):
         lo, hi = enc.level_offsets[level], enc.level_offsets[level] + enc.level_sizes[level]
         np.testing.assert_allclose(enc.table.grad[lo:hi, 0].sum().item(), 1.0, atol=1e-6)
+
+
+def test_gradients_match_autograd_of_a_plain_gather():
+    """The hand-written backward against autograd through table[idx] (table and input points)."""
+    torch.manual_seed(1)
+    enc = HashEncoding(num_levels=3, features_per_level=2, log2_table_size=7, base_resolution=3, max_resolution=10)
+    with torch.no_grad():
+        enc.table.uniform_(-1, 1)
+    x = torch.rand(64, 3, requires_grad=True)
+    g = torch.randn(64, enc.output_dim)
+    (enc(x) * g).sum().backward()
+    got_table, got_x = enc.table.grad.clone(), x.grad.clone()
+    enc.table.grad, x.grad = None, None
+    idx, w = enc.corners(x)
+    ref = (enc.table[idx.long()] * w[..., None]).sum(2).reshape(64, -1)
+    (ref * g).sum().backward()
+    torch.testing.assert_close(got_table, enc.table.grad)
+    torch.testing.assert_close(got_x, x.grad)
