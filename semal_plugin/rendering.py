@@ -88,7 +88,9 @@ def alpha_weights(sigma: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor |
         delta = delta * ray_norm[:, None]
     tau = sigma * delta
     alpha = 1.0 - torch.exp(-tau)
-    acc = torch.cumsum(tau, -1) - tau  # exclusive: optical depth in front of sample i
+    # Exclusive cumulative sum (optical depth in front of sample i), not cumsum - tau: the last
+    # tau is ~1e10 and would cancel the others away in float32.
+    acc = torch.cat([torch.zeros_like(tau[:, :1]), torch.cumsum(tau[:, :-1], -1)], -1)
     return alpha * torch.exp(-acc)
 
 
