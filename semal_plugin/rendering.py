@@ -180,8 +180,12 @@ class OccupancyGrid:
         probes thick along the ray is never skipped; with a dilation of one voxel every surface shell
         is three voxels thick. Where a ray meets nothing, hit is False and (t0, t1) = (near, far).
         """
-        outs = [self._first_band(origins[i : i + chunk], dirs[i : i + chunk], near, far, step) for i in range(0, len(origins), chunk)]
-        return tuple(torch.cat(x) for x in zip(*outs)) if outs else (origins[:, 0],) * 2 + (origins[:, 0] > 0,)
+        if len(origins) == 0:
+            empty = origins.new_zeros(0)
+            return empty, empty.clone(), empty.bool()
+        parts = [self._first_band(origins[i : i + chunk], dirs[i : i + chunk], near, far, step) for i in range(0, len(origins), chunk)]
+        t0, t1, hit = (torch.cat(x) for x in zip(*parts))
+        return t0, t1, hit
 
     def _first_band(self, o, d, near, far, step):
         dims = self.occupied.shape
