@@ -108,15 +108,33 @@ class OccupancyGrid:
     """A boolean voxel grid of where surfaces are, for depth-guided sampling.
 
     Built once from back-projected sensor depth (`from_points`) and dilated, so every observed
-    surface sits inside an occupied shell a few voxels thick. `first_band` marches each ray through
-    the grid and returns the t-interval of the first occupied run it meets; adapters place their
-    samples there instead of spreading them over near..far.
+    surface sits inside an occupied shell a few voxels thick. `first_band` finds, for each ray, the
+    t-interval of the first occupied run it meets; adapters place their samples there instead of
+    spreading them over near..far. Empty space is skipped with a Chebyshev distance field (voxels
+    to the nearest occupied one, from repeated 3x3x3 max-pooling, capped at `MAX_SKIP`): a step of
+    `distance - 1` voxels cannot enter an occupied voxel, so rays reach surfaces in a few steps.
     """
+
+    MAX_SKIP = 16
 
     def __init__(self, occupied: torch.Tensor, lo: torch.Tensor, voxel: float):
         self.occupied = occupied  # [X, Y, Z] bool
         self.lo = lo  # [3] world position of the grid corner
         self.voxel = float(voxel)  # edge length of the cubic voxels, metres
+        self.distance = self._chebyshev_distance(occupied)  # [X*Y*Z] uint8, 0 = occupied
+
+    @classmethod
+    def _chebyshev_distance(cls, occupied: torch.Tensor) -> torch.Tensor:
+        reach = occupied.to(torch.float32)[None, None]
+        dist = torch.full(occupied.shape, cls.MAX_SKIP, dtype=torch.uint8, device=occupied.device)
+        dist[occupied] = 0
+        for k in range(1, cls.MAX_SKIP):
+            reach = torch.nn.functional.max_pool3d(reach, 3, stride=1, padding=1)
+            new = (reach[0, 0] > 0) & (dist == cls.MAX_SKIP)
+            if not new.any():
+                break
+            dist[new] = k
+        return dist.flatten()
 
     @classmethod
     def from_points(
@@ -126,8 +144,7 @@ class OccupancyGrid:
         `margin` empty cells of padding around the bounds, then dilate by `dilation` voxels."""
         pts = torch.as_tensor(np.asarray(points, dtype=np.float32))
         lo, hi = pts.min(0).values, pts.max(0).values
-        voxel = float((hi - lo).max()) / resolution
-        voxel = max(voxel, 1e-6)
+        voxel = max(float((hi - lo).max()) / resolution, 1e-6)
         lo = lo - margin * voxel
         dims = torch.ceil((hi - lo) / voxel).long() + margin + 1
         idx = ((pts - lo) / voxel).long()
@@ -172,52 +189,58 @@ class OccupancyGrid:
         near: float,
         far: float,
         step: float = 0.5,
-        chunk: int = 4096,
+        max_band: int = 16,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(t0, t1, hit), each [R]: the first occupied run along each ray, within [near, far].
 
-        The grid is probed every `step` voxels (metric length), so an occupied shell at least two
-        probes thick along the ray is never skipped; with a dilation of one voxel every surface shell
-        is three voxels thick. Where a ray meets nothing, hit is False and (t0, t1) = (near, far).
+        Near surfaces the grid is probed every `step` voxels (metric length), so an occupied shell
+        at least two probes thick along the ray is never skipped (a dilation of one voxel makes
+        every shell three voxels thick). The run ends at the first empty probe, at most `max_band`
+        probes past the hit (grazing rays). t0 starts one probe before the hit. Where a ray meets
+        nothing, hit is False and (t0, t1) = (near, far).
         """
-        if len(origins) == 0:
-            empty = origins.new_zeros(0)
-            return empty, empty.clone(), empty.bool()
-        parts = [self._first_band(origins[i : i + chunk], dirs[i : i + chunk], near, far, step) for i in range(0, len(origins), chunk)]
-        t0, t1, hit = (torch.cat(x) for x in zip(*parts))
-        return t0, t1, hit
-
-    def _first_band(self, o, d, near, far, step):
         dims = self.occupied.shape
-        a = (o - self.lo) / self.voxel  # ray origin and direction in voxel units
-        b = d / self.voxel
+        a = (origins - self.lo) / self.voxel  # ray origin and direction in voxel units
+        b = dirs / self.voxel
         # Slab intersection with the grid box [0, dims] gives each ray's span inside the grid.
-        hi = torch.tensor(dims, device=o.device, dtype=o.dtype)
+        top = torch.tensor(dims, device=a.device, dtype=a.dtype)
         inv = 1.0 / torch.where(b.abs() < 1e-12, torch.full_like(b, 1e-12), b)
-        ta, tb = (0.0 - a) * inv, (hi - a) * inv
+        ta, tb = -a * inv, (top - a) * inv
         t_in = torch.minimum(ta, tb).amax(-1).clamp(min=near)
         t_out = torch.maximum(ta, tb).amin(-1).clamp(max=far)
         dt = step / b.norm(dim=-1)  # t-increment of one probe
-        n_probe = ((t_out - t_in) / dt).clamp(min=0).ceil()
-        m = int(n_probe.max().item()) if len(o) else 0
-        if m == 0:
-            full = torch.full_like(t_in, near), torch.full_like(t_in, far)
-            return full[0], full[1], torch.zeros_like(t_in, dtype=torch.bool)
-        k = torch.arange(m, device=o.device, dtype=o.dtype)
-        t = t_in[:, None] + (k + 0.5) * dt[:, None]  # [R, M] probe centres
-        p = (a[:, None, :] + t[..., None] * b[:, None, :]).long()
-        for ax in range(3):
-            p[..., ax].clamp_(0, dims[ax] - 1)
-        lin = (p[..., 0] * dims[1] + p[..., 1]) * dims[2] + p[..., 2]
-        occ = self.occupied.flatten()[lin] & (k[None, :] < n_probe[:, None])
-        hit = occ.any(-1)
-        first = occ.to(torch.uint8).argmax(-1)
-        # End of the first run: the first unoccupied probe after `first` (or the last probe).
-        after = ~occ & (k[None, :] >= first[:, None])
-        has_end = after.any(-1)
-        end = torch.where(has_end, after.to(torch.uint8).argmax(-1), torch.full_like(first, m))
-        t0 = t_in + first.to(o.dtype) * dt
-        t1 = t_in + end.to(o.dtype) * dt
-        t0 = torch.where(hit, t0.clamp(min=near), torch.full_like(t0, near))
-        t1 = torch.where(hit, t1.clamp(max=far), torch.full_like(t1, far))
+        strides = torch.tensor([dims[1] * dims[2], dims[2], 1], device=a.device)
+        hi_idx = torch.tensor(dims, device=a.device) - 1
+
+        def cells(aa, bb, t):  # flat voxel index of the points a + t b (voxel units)
+            p = torch.addcmul(aa, t[:, None], bb).long()
+            return (torch.minimum(p.clamp_(min=0), hi_idx) * strides).sum(-1)
+
+        # Skip empty space: advance by the distance to the nearest occupied voxel, minus one voxel.
+        # The state of the rays still marching is kept compacted, so each pass costs what is left.
+        t = t_in.clone()
+        hit = torch.zeros_like(t_in, dtype=torch.bool)
+        ids = torch.nonzero(t_in < t_out).squeeze(1)
+        A, B, T, V, TO = a[ids], b[ids], t_in[ids], dt[ids] / step, t_out[ids]  # V: t per voxel
+        while len(ids):
+            d = self.distance[cells(A, B, T)]
+            now = d == 0
+            hit_ids = ids[now]
+            hit[hit_ids] = True
+            t[hit_ids] = T[now]
+            T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * V
+            keep = torch.nonzero(~now & (T < TO)).squeeze(1)
+            ids, A, B, T, V, TO = ids[keep], A[keep], B[keep], T[keep], V[keep], TO[keep]
+        # End of the first run: the first empty probe after the hit, at most max_band probes on.
+        rays = torch.nonzero(hit).squeeze(1)
+        k = torch.arange(1, max_band + 1, device=a.device, dtype=a.dtype)
+        tk = t[rays, None] + k * dt[rays, None]  # [H, K]
+        rep = rays.repeat_interleave(max_band)
+        occ = self.distance[cells(a[rep], b[rep], tk.flatten())].reshape(-1, max_band) == 0
+        occ &= tk < t_out[rays, None]
+        n_run = torch.cumprod(occ.to(torch.uint8), -1).sum(-1)  # occupied probes right after the hit
+        t0 = torch.full_like(t_in, near)
+        t1 = torch.full_like(t_in, far)
+        t0[rays] = (t[rays] - dt[rays]).clamp(min=near)
+        t1[rays] = torch.minimum(t[rays] + (n_run.to(a.dtype) + 1) * dt[rays], t_out[rays])
         return t0, t1, hit

@@ -145,16 +145,17 @@ def _activate(raw: torch.Tensor, kind: str) -> torch.Tensor:
 class _Batch:
     """One step's rays and targets (all tensors on the field's device)."""
 
-    __slots__ = ("origins", "dirs", "rgb", "labels", "depth")
+    __slots__ = ("origins", "dirs", "rgb", "labels", "depth", "band")
 
-    def __init__(self, origins, dirs, rgb, labels, depth):
+    def __init__(self, origins, dirs, rgb, labels, depth, band):
         self.origins, self.dirs, self.rgb, self.labels, self.depth = origins, dirs, rgb, labels, depth
+        self.band = band  # (t0, t1) per ray from the occupancy grid, or None
 
 
 class _TrainingData:
     """The training frames on the device, and the ray samplers over them."""
 
-    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device):
+    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None):
         ids = scene.train_ids
         n, h, w = labels.shape
         if n != len(ids) or (w, h) != scene.image_size:
@@ -176,6 +177,17 @@ class _TrainingData:
         self.class_counts = counts[counts > 0]
         starts = torch.cumsum(counts, 0) - counts
         self.class_starts = starts[counts > 0]
+        # Depth-guided sampling: the grid band of every training pixel, found once per fit.
+        self.band = None
+        if grid is not None:
+            all_px = torch.arange(n * h * w, device=device)
+            t0, t1 = [], []
+            for i in range(0, len(all_px), 1 << 16):
+                o, d = self.rays(all_px[i : i + (1 << 16)])
+                a, b, _ = grid.first_band(o, d, scene.near, scene.far)
+                t0.append(a)
+                t1.append(b)
+            self.band = torch.cat(t0), torch.cat(t1)
 
     def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World rays through flat pixel indices (frame * H * W + v * W + u), pixel centres at +0.5."""
@@ -212,7 +224,8 @@ class _TrainingData:
             flat = torch.cat([flat, self.labelled[pos]])
         o, d = self.rays(flat)
         depth = self.depths[flat] if self.depths is not None else None
-        return _Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth)
+        band = (self.band[0][flat], self.band[1][flat]) if self.band is not None else None
+        return _Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth, band)
 
 
 class VolumetricField(FieldModel):
@@ -340,12 +353,15 @@ class VolumetricField(FieldModel):
         w = alpha_weights(_activate(raw, self.config.density_activation), t, norms)
         return {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
 
-    def _passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool) -> list[dict]:
-        """Coarse pass and, with n_fine > 0, the fine pass over coarse + importance samples (NeRF)."""
+    def _passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool, band=None) -> list[dict]:
+        """Coarse pass and, with n_fine > 0, the fine pass over coarse + importance samples (NeRF).
+        band: precomputed (t0, t1) of the occupancy grid for these rays (training pixels)."""
         cfg = self.config
         norms = dirs.norm(dim=-1)
         viewdirs = dirs / norms[:, None]
-        if self.grid is not None:
+        if band is not None:
+            t0, t1 = band
+        elif self.grid is not None:
             t0, t1, _ = self.grid.first_band(origins, dirs, self.near, self.far)
         else:
             t0 = torch.full_like(norms, self.near)
@@ -394,8 +410,20 @@ class VolumetricField(FieldModel):
         return loss if extra is None else loss + extra
 
     def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+        t_start = time.perf_counter()
+        data = self.prepare_training(scene, labels)
+        stats = self.train_steps(data, self.config.steps, progress)
+        stats.seconds = time.perf_counter() - t_start
+        return stats
+
+    def prepare_training(self, scene: Scene, labels: np.ndarray) -> _TrainingData:
+        """The training frames on the device (and their grid bands): fit's setup, split out so that
+        bench_fields can time the steps alone."""
+        return _TrainingData(scene, np.asarray(labels), self._device, self.grid)
+
+    def train_steps(self, data: _TrainingData, steps: int, progress: bool = False) -> TrainStats:
+        """`steps` optimisation steps; TrainStats.rays_per_s counts these steps only."""
         cfg = self.config
-        data = _TrainingData(scene, np.asarray(labels), self._device)
         if self._optimizer is None:
             self._optimizer = self.make_optimizer([p for n in self.networks.values() for p in n.parameters()])
         opt = self._optimizer
@@ -404,23 +432,22 @@ class VolumetricField(FieldModel):
         t_start = time.perf_counter()
         loss_value = float("nan")
         bar = _progress(progress)
-        task = bar.add_task(f"training {self.name}", total=cfg.steps, loss=float("nan"), rays=0.0) if bar else None
+        task = bar.add_task(f"training {self.name}", total=steps, loss=float("nan"), rays=0.0) if bar else None
         try:
-            for i in range(cfg.steps):
+            for i in range(steps):
                 lr = cfg.lr * cfg.lr_decay_rate ** (self.step / cfg.lr_decay_steps)
                 for g in opt.param_groups:
                     g["lr"] = lr * g.get("lr_scale", 1.0)
                 batch = data.sample(cfg, self._gen)
-                loss = self._loss(self._passes(batch.origins, batch.dirs, train=True), batch)
+                loss = self._loss(self._passes(batch.origins, batch.dirs, train=True, band=batch.band), batch)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
                 self.step += 1
-                if bar is not None and (i % 10 == 9 or i == cfg.steps - 1):
+                if bar is not None and (i % 10 == 9 or i == steps - 1):
                     loss_value = float(loss.detach())
-                    el = time.perf_counter() - t_start
-                    bar.update(task, completed=i + 1, loss=loss_value, rays=(i + 1) * len(batch.rgb) / el)
-            if cfg.steps:
+                    bar.update(task, completed=i + 1, loss=loss_value, rays=(i + 1) * cfg.rays_per_step / (time.perf_counter() - t_start))
+            if steps:
                 loss_value = float(loss.detach())
         finally:
             if bar is not None:
@@ -428,11 +455,10 @@ class VolumetricField(FieldModel):
             for n in self.networks.values():
                 n.eval()
         seconds = time.perf_counter() - t_start
-        rays = cfg.steps * cfg.rays_per_step
         return TrainStats(
-            steps=cfg.steps,
+            steps=steps,
             seconds=seconds,
-            rays_per_s=rays / seconds if seconds > 0 else 0.0,
+            rays_per_s=steps * cfg.rays_per_step / seconds if seconds > 0 else 0.0,
             samples_per_ray=float(self.samples_per_ray),
             final_loss=loss_value,
         )

@@ -118,7 +118,7 @@ def test_occupancy_grid_band_finds_the_first_surface(tmp_path):
     g = torch.Generator().manual_seed(0)
     dirs = torch.cat([(torch.rand(100, 2, generator=g) - 0.5) * 0.6, torch.ones(100, 1)], -1)  # unit camera-z
     origins = torch.zeros(100, 3)
-    t0, t1, hit = grid.first_band(origins, dirs, near=0.1, far=10.0, chunk=37)
+    t0, t1, hit = grid.first_band(origins, dirs, near=0.1, far=10.0)
     assert hit.all()
     # The band holds the first wall's depth (t is z-depth) and stays a few voxels thick.
     assert ((t0 <= 2.0) & (t1 >= 2.0)).all()
