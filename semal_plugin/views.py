@@ -1,0 +1,197 @@
+"""ViewAL's cross-view statistics (Siddiqui et al. 2020; REFERENCE.md "ViewAL").
+
+Every pixel u of frame i with a valid depth is back-projected, X = T_c2w,i K_i^-1 [u z, v z, z], and
+projected into every other frame j (pixel index = floor of the continuous image coordinate, which
+is the reference's rounding in the +0.5-centre convention of semal_plugin.rays); points behind the
+camera or outside the image are dropped, and so are those failing the occlusion test
+    ||X - backproject_j(u', depth_j(u'))|| < tol,  tol = max(threshold, pixel_tolerance * z_j / f_j).
+`threshold` (default 2 cm) is the absolute floor for fine images; the second term scales with the
+size of one target pixel on the surface (z_j / f_j metres), because rounding to a pixel centre alone
+moves the back-projected point by up to ~0.7 pixel footprints, and more on slanted surfaces; at
+80x60 in a room that footprint is several centimetres. Both are keyword arguments.
+
+For each pixel u of frame j, with the set V_j(u) of probabilities landing on it (its own included):
+    VE_j(u) = H(mean_{P in V_j(u)} P),   VD_j(u) = mean_{P in V_j(u)} KL(P_j(u) || P).
+Region scores are means over the region's pixels. overlap[a, b] = fraction of region a's pixels
+that land in region b of another frame and pass the occlusion test (scipy CSR [R, R]).
+
+Vectorised in torch on the device of the inputs (or `device`): one pass per source frame against
+all other frames at once; no loop over pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from .stats import ViewStats
+
+_CHUNK = 1 << 18  # correspondences per accumulation step (bounds the [m, C] temporaries)
+
+
+def _as_tensor(x, device, dtype=torch.float32) -> torch.Tensor:
+    t = x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x))
+    return t.to(device=device, dtype=dtype)
+
+
+def backproject(depth: torch.Tensor, pose: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """World points [..., h*w, 3] of every pixel centre of depth maps [..., h, w] (z-depth)."""
+    h, w = depth.shape[-2:]
+    v, u = torch.meshgrid(
+        torch.arange(h, device=depth.device, dtype=depth.dtype),
+        torch.arange(w, device=depth.device, dtype=depth.dtype),
+        indexing="ij",
+    )
+    return _backproject_at(u.reshape(-1) + 0.5, v.reshape(-1) + 0.5, depth.reshape(*depth.shape[:-2], -1), pose, K)
+
+
+def _backproject_at(x, y, z, pose, K) -> torch.Tensor:
+    """World points of continuous image coordinates (x, y) at z-depth z; leading dims broadcast."""
+    fx, fy = K[..., 0, 0, None], K[..., 1, 1, None]
+    cx, cy = K[..., 0, 2, None], K[..., 1, 2, None]
+    cam = torch.stack([(x - cx) / fx * z, (y - cy) / fy * z, z], -1)
+    return cam @ pose[..., :3, :3].transpose(-1, -2) + pose[..., None, :3, 3]
+
+
+def _camera(points: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+    """World points [..., m, 3] in the camera frame of camera-to-world `pose` [..., 4, 4]."""
+    return (points - pose[..., None, :3, 3]) @ pose[..., :3, :3]
+
+
+def project(points: torch.Tensor, pose: torch.Tensor, K: torch.Tensor):
+    """Pixel indices (col, row), as floats, and camera z of world points [..., m, 3] in camera
+    (pose, K). The index is the floor of the continuous coordinate (pixel u spans [u, u + 1)).
+    Points with z <= 0 get meaningless indices: mask them by z."""
+    cam = _camera(points, pose)
+    return _pixel_of(cam, K)
+
+
+def _pixel_of(cam: torch.Tensor, K: torch.Tensor):
+    z = cam[..., 2]
+    zs = torch.where(z > 0, z, torch.ones_like(z))
+    x = K[..., 0, 0, None] * cam[..., 0] / zs + K[..., 0, 2, None]
+    y = K[..., 1, 1, None] * cam[..., 1] / zs + K[..., 1, 2, None]
+    return torch.floor(x), torch.floor(y), z
+
+
+def _match(X, src_valid, depths_t, poses_t, Ks_t, threshold, pixel_tolerance):
+    """Correspondences of source points X [m, 3] (valid mask [m]) into target frames (batched over
+    the leading dim of depths_t [t, h, w], poses_t, Ks_t): returns (target, src_index, tgt_pixel).
+    Dense over [t, m] until the final mask; the occlusion distance is measured in the target
+    camera frame (a rigid motion preserves it), so no per-correspondence pose is gathered."""
+    t, h, w = depths_t.shape
+    cam = _camera(X.expand(t, *X.shape), poses_t)  # [t, m, 3]
+    col, row, z = _pixel_of(cam, Ks_t)
+    ok = src_valid[None] & (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    pix = torch.where(ok, row * w + col, torch.zeros_like(col)).long()
+    dj = torch.gather(depths_t.reshape(t, -1), 1, pix)
+    ok &= dj > 0
+    fx, fy = Ks_t[:, 0, 0, None], Ks_t[:, 1, 1, None]
+    cx, cy = Ks_t[:, 0, 2, None], Ks_t[:, 1, 2, None]
+    # Target pixel centre back-projected with its depth, in target camera coordinates.
+    dx = cam[..., 0] - ((pix % w).to(X.dtype) + 0.5 - cx) / fx * dj
+    dy = cam[..., 1] - ((pix // w).to(X.dtype) + 0.5 - cy) / fy * dj
+    dz = cam[..., 2] - dj
+    tol = torch.clamp(pixel_tolerance * dj / torch.minimum(fx, fy), min=threshold)
+    ok &= dx * dx + dy * dy + dz * dz < tol * tol
+    tgt, src = torch.nonzero(ok, as_tuple=True)
+    return tgt, src, pix[tgt, src]
+
+
+def match_pixels(depth_i, pose_i, K_i, depth_j, pose_j, K_j, threshold: float = 0.02, pixel_tolerance: float = 1.5):
+    """Pixel correspondences frame i -> frame j that pass the occlusion test.
+    Returns (source pixel index, target pixel index), both row-major flat indices, as numpy."""
+    dev = depth_i.device if isinstance(depth_i, torch.Tensor) else torch.device("cpu")
+    di, dj = _as_tensor(depth_i, dev), _as_tensor(depth_j, dev)
+    X = backproject(di, _as_tensor(pose_i, dev), _as_tensor(K_i, dev))
+    valid = (di.reshape(-1) > 0) & torch.isfinite(di.reshape(-1))
+    _, src, pix = _match(
+        X, valid, dj[None], _as_tensor(pose_j, dev)[None], _as_tensor(K_j, dev)[None], threshold, pixel_tolerance
+    )
+    return src.cpu().numpy(), pix.cpu().numpy()
+
+
+def compute_view_stats(
+    probs,
+    depths,
+    poses,
+    intrinsics,
+    region_maps,
+    threshold: float = 0.02,
+    pixel_tolerance: float = 1.5,
+    num_regions: int | None = None,
+    eps: float = 1e-8,
+    device: torch.device | str | None = None,
+) -> ViewStats:
+    """ViewStats from per-frame softmax probs [n, h, w, C], z-depths [n, h, w] (metres, 0 = none),
+    camera-to-world OpenCV poses [n, 4, 4], continuous K [n, 3, 3] at the (h, w) resolution and
+    global region maps [n, h, w] (ids >= 0; negative = no region). R = num_regions, or the largest
+    id + 1. Inputs may be numpy arrays or torch tensors."""
+    if device is None:
+        device = probs.device if isinstance(probs, torch.Tensor) else torch.device("cpu")
+    P = _as_tensor(probs, device)
+    n, h, w, C = P.shape
+    hw = h * w
+    D = _as_tensor(depths, device)
+    T = _as_tensor(poses, device)
+    Ks = _as_tensor(intrinsics, device)
+    regions = _as_tensor(region_maps, device, torch.int64).reshape(n, hw)
+    if D.shape != (n, h, w) or regions.shape[0] != n or T.shape != (n, 4, 4) or Ks.shape != (n, 3, 3):
+        raise ValueError("compute_view_stats: probs, depths, region_maps, poses and intrinsics disagree in shape")
+    R = int(num_regions) if num_regions is not None else int(regions.max().item()) + 1
+
+    P = P.reshape(n, hw, C)
+    # [P, log P] side by side: one gather and one scatter per correspondence chunk.
+    PL = torch.cat([P, torch.log(P.clamp_min(eps))], -1)
+    X = backproject(D, T, Ks)  # [n, hw, 3]
+    valid = (D.reshape(n, hw) > 0) & torch.isfinite(D.reshape(n, hw))
+
+    # Per target pixel (flat j * hw + u'), the pixel's own view included: count, sum of the landing
+    # P and sum of the landing log P. KL(P_j || P_i) = sum P_j log P_j - P_j . log P_i, so the
+    # mean KL needs only these sums: VD = (H_neg * count - P_j . sum log P_i) / count.
+    sums = PL.reshape(n * hw, 2 * C).clone()
+    count = torch.ones(n * hw, device=device)
+    pair_keys, pair_counts = [], []
+    for i in range(n):
+        others = torch.tensor([j for j in range(n) if j != i], device=device, dtype=torch.long)
+        if len(others) == 0:
+            continue
+        tgt, src, pix = _match(X[i], valid[i], D[others], T[others], Ks[others], threshold, pixel_tolerance)
+        dest = others[tgt] * hw + pix
+        for s in range(0, len(dest), _CHUNK):
+            d = dest[s : s + _CHUNK]
+            sums.index_add_(0, d, PL[i, src[s : s + _CHUNK]])
+            count.index_add_(0, d, torch.ones_like(d, dtype=count.dtype))
+        a = regions[i, src]
+        b = regions.reshape(-1)[dest]
+        ok = (a >= 0) & (b >= 0)
+        keys, cnt = torch.unique(a[ok] * R + b[ok], return_counts=True)
+        pair_keys.append(keys)
+        pair_counts.append(cnt)
+
+    # Final per-pixel scores in float64 (the KL form above cancels for near-identical views).
+    sums, count = sums.double(), count.double()
+    own = PL.reshape(n * hw, 2 * C).double()
+    mean = sums[:, :C] / count[:, None]
+    ve_pix = -(mean * torch.log(mean.clamp_min(eps))).sum(-1)
+    neg_h = (own[:, :C] * own[:, C:]).sum(-1)
+    vd_pix = (neg_h * count - (own[:, :C] * sums[:, C:]).sum(-1)) / count
+    vd_pix = vd_pix.clamp_min(0.0)
+
+    reg = regions.reshape(-1)
+    inside = reg >= 0
+    size = torch.bincount(reg[inside], minlength=R).to(torch.float64)
+    ve = torch.bincount(reg[inside], weights=ve_pix[inside], minlength=R) / size.clamp_min(1)
+    vd = torch.bincount(reg[inside], weights=vd_pix[inside], minlength=R) / size.clamp_min(1)
+
+    if pair_keys:
+        keys = torch.cat(pair_keys).cpu().numpy()
+        cnt = torch.cat(pair_counts).cpu().numpy().astype(np.float64)
+    else:
+        keys, cnt = np.zeros(0, dtype=np.int64), np.zeros(0)
+    a, b = np.divmod(keys, R)
+    size_np = size.cpu().numpy()
+    overlap = sp.coo_matrix((cnt / np.maximum(size_np[a], 1.0), (a, b)), shape=(R, R)).tocsr()
+    overlap.sum_duplicates()
+    return ViewStats(view_entropy=ve.cpu().numpy(), view_divergence=vd.cpu().numpy(), overlap=overlap)
