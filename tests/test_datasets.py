@@ -84,8 +84,10 @@ def test_replica_round_trip(tmp_path: Path) -> None:
 
 def test_replica_no_void_and_sequence_path(tmp_path: Path) -> None:
     write_replica(tmp_path / "room", n=6, ids=(4, 9))
+    info = {"classes": [{"id": 4, "name": "chair"}, {"id": 9, "name": "sofa"}]}  # Replica's info_semantic.json
+    (tmp_path / "room" / "info_semantic.json").write_text(json.dumps(info))
     scene = load_replica(tmp_path / "room" / "Sequence_1")  # the sequence folder itself
-    assert scene.class_ids == [4, 9] and scene.num_classes == 2
+    assert scene.class_ids == [4, 9] and scene.class_names == ["chair", "sofa"]
     assert set(np.unique(scene.labels)) == {0, 1}  # no void pixel anywhere, nothing lost
     assert scene.name == "room"
 

@@ -101,3 +101,9 @@ def test_generate_refuses_non_empty_dir(tmp_path: Path) -> None:
         generate_synthetic(tmp_path / "x", seed=0, width=8, height=6, num_frames=2)
     assert (tmp_path / "x" / "keep.txt").read_text() == "mine"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x"]
+
+
+def test_load_scene_generates_into_a_new_path(tmp_path: Path) -> None:
+    scene = load_scene("synthetic", tmp_path / "mine", seed=3, width=16, height=12, num_frames=8)
+    assert (tmp_path / "mine" / "Sequence_1" / "rgb" / "rgb_7.png").is_file()
+    assert scene.image_size == (16, 12) and scene.frame_names == ["rgb_0", "rgb_2", "rgb_5", "rgb_7"]

@@ -59,7 +59,9 @@ def _class_names(folder: Path) -> dict[int, str]:
     return {}
 
 
-def _camera(meta: dict, frame: dict, json_file: Path, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray | None]:
+def _camera(
+    meta: dict, frame: dict, json_file: Path, image_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray | None]:
     """K (continuous convention) for the frame's native size and OpenCV distortion or None."""
 
     def get(key: str, default=None):
@@ -72,7 +74,8 @@ def _camera(meta: dict, frame: dict, json_file: Path, image_size: tuple[int, int
     fy = get("fl_y", fx)
     # Intrinsics refer to (w, h); the image on disk may be a downscaled copy: scale K with it.
     sx, sy = w / float(get("w", w)), h / float(get("h", h))
-    K = np.array([[fx * sx, 0.0, get("cx", w / 2 / sx) * sx], [0.0, fy * sy, get("cy", h / 2 / sy) * sy], [0.0, 0.0, 1.0]], dtype=np.float64)
+    cx, cy = get("cx", w / 2 / sx) * sx, get("cy", h / 2 / sy) * sy
+    K = np.array([[fx * sx, 0.0, cx], [0.0, fy * sy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
     model = str(get("camera_model", "OPENCV")).upper()
     dist = np.array([get(k, 0.0) for k in ("k1", "k2", "p1", "p2", "k3")], dtype=np.float64)
     if model in _PINHOLE or (model == "OPENCV" and not dist.any()):

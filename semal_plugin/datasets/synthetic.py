@@ -348,7 +348,8 @@ def _shelf(b: _Builder, fr: _Frame, L: float, occupied: list) -> None:
                 t, bh, bd = u(0.02, 0.045), u(0.15, min(0.27, gap - 0.03)), u(0.14, 0.22)
                 b.add("book", [fr(_box((bu, 0.02, z0), (bu + t, 0.02 + bd, z0 + bh)))])
                 bu += t + u(0.0, 0.008)
-        _scatter(b, fr, (bu + 0.02, u0 + w - 0.02, 0.02, d, z0), _pick(rng, {"vase": (0, 1), "bottle": (0, 1), "candle": (0, 1), "void": (0, 1), "plant": (0, 1)}))
+        items = {"vase": (0, 1), "bottle": (0, 1), "candle": (0, 1), "void": (0, 1), "plant": (0, 1)}
+        _scatter(b, fr, (bu + 0.02, u0 + w - 0.02, 0.02, d, z0), _pick(rng, items))
     _scatter(b, fr, (u0, u0 + w, 0.0, d, zs[-1]), _pick(rng, {"plant": (0, 1), "vase": (0, 1), "void": (0, 1)}))
     occupied.append((u0, u0 + w, 0.0, h + 0.35))
 
@@ -432,8 +433,8 @@ def _dining(b: _Builder) -> None:
     m = u(0.3, 0.5)
     b.add("rug", [_box((cx - tl / 2 - m, cy - tw / 2 - m, 0.0), (cx + tl / 2 + m, cy + tw / 2 + m, 0.012))])
     x0, x1, y0, y1 = cx - tl / 2, cx + tl / 2, cy - tw / 2, cy + tw / 2
-    b.add("table", [_box((x0, y0, 0.71), (x1, y1, 0.75))]
-          + [_box((x + s, y + t, 0.0), (x + s + 0.05, y + t + 0.05, 0.71)) for x, s in ((x0, 0.05), (x1, -0.1)) for y, t in ((y0, 0.05), (y1, -0.1))])
+    legs = [_box((x, y, 0.0), (x + 0.05, y + 0.05, 0.71)) for x in (x0 + 0.05, x1 - 0.1) for y in (y0 + 0.05, y1 - 0.1)]
+    b.add("table", [_box((x0, y0, 0.71), (x1, y1, 0.75))] + legs)
     slots = [(x0 - 0.3, cy, 0.0), (x1 + 0.3, cy, np.pi)]
     slots += [(cx + a * tl / 4, y, yaw) for a in (-1, 1) for y, yaw in ((y0 - 0.3, np.pi / 2), (y1 + 0.3, -np.pi / 2))]
     chair = [_box((-0.21, -0.21, 0.43), (0.21, 0.21, 0.47)), _box((-0.21, -0.21, 0.47), (-0.17, 0.21, 0.92))]
@@ -530,23 +531,23 @@ def _check_path(room: Room) -> None:
 
 _NOISE_BITS = 16
 _NOISE_PRIMES = np.array([73856093, 19349663, 83492791], dtype=np.int64)
+_CORNERS = np.array([[dx, dy, dz] for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]) @ _NOISE_PRIMES
 
 
 def _value_noise(table: np.ndarray, q: np.ndarray, salt: np.ndarray) -> np.ndarray:
     """Smooth 3D value noise in [0, 1] at lattice spacing 1, a function of the point only: random
     lattice values from `table` by a linear hash (so the 8 corners are the base index plus constants)."""
     fl = np.floor(q)
-    f = q - fl
-    w = f * f * (3.0 - 2.0 * f)
-    i = fl.astype(np.int64)
-    base = i[:, 0] * _NOISE_PRIMES[0] + i[:, 1] * _NOISE_PRIMES[1] + i[:, 2] * _NOISE_PRIMES[2] + salt
-    mask = (1 << _NOISE_BITS) - 1
-    c = [table[(base + int(dx * _NOISE_PRIMES[0] + dy * _NOISE_PRIMES[1] + dz * _NOISE_PRIMES[2])) & mask]
-         for dx in (0, 1) for dy in (0, 1) for dz in (0, 1)]  # fmt: skip
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-    y0 = (c[0] + (c[1] - c[0]) * wz) + ((c[2] + (c[3] - c[2]) * wz) - (c[0] + (c[1] - c[0]) * wz)) * wy
-    y1 = (c[4] + (c[5] - c[4]) * wz) + ((c[6] + (c[7] - c[6]) * wz) - (c[4] + (c[5] - c[4]) * wz)) * wy
-    return y0 + (y1 - y0) * wx
+    w = q - fl
+    w *= w * (3.0 - 2.0 * w)
+    base = np.einsum("nj,j->n", fl.astype(np.int64), _NOISE_PRIMES) + salt  # einsum: matmul is slow on [N,3]
+    c = table[(base[:, None] + _CORNERS) & ((1 << _NOISE_BITS) - 1)].reshape(-1, 2, 2, 2)  # [N, x, y, z]
+    c = c[..., 0] + (c[..., 1] - c[..., 0]) * w[:, 2, None, None]
+    c = c[..., 0] + (c[..., 1] - c[..., 0]) * w[:, 1, None]
+    return c[:, 0] + (c[:, 1] - c[:, 0]) * w[:, 0]
+
+
+_GRAIN = np.array([[9.1, -4.3, 6.7], [-5.2, 8.8, 3.9], [3.3, 5.9, -9.4]]).T
 
 
 def _albedo(room: Room, p: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -569,7 +570,7 @@ def _albedo(room: Room, p: np.ndarray, g: np.ndarray) -> np.ndarray:
             n = 0.65 * _value_noise(room.noise, qm, salt[m]) + 0.35 * _value_noise(room.noise, 2.1 * qm, salt[m] + 7919)
             s[m] = np.clip((n - 0.35) / 0.3, 0, 1)
     c = room.tex_colors[g]
-    grain = 0.93 + 0.14 * _value_noise(room.noise, 8.0 * p, salt + 104729)
+    grain = 1.0 + 0.025 * np.sin(np.einsum("nj,jk->nk", p, _GRAIN)).sum(1)  # cheap fine variation, also a function of the point
     return (c[:, 0] + (c[:, 1] - c[:, 0]) * s[:, None]) * grain[:, None]
 
 
@@ -589,6 +590,8 @@ class Renderer:
         self.K = intrinsics(width, height)
         # Camera-frame directions with unit z, exactly as semal_plugin.rays makes them.
         self.cam_dirs = frame_rays(self.K, np.eye(4), width, height)[1].astype(np.float64)
+        # Open3D builds its BVH lazily on the first query: do it here, before frames render on threads.
+        self.scene.cast_rays(o3d.core.Tensor(np.array([[0, 0, 1, 0, 0, 1]], dtype=np.float32)))
 
     def __call__(self, c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """RGB uint8 [H,W,3], z-depth mm uint16 [H,W], raw class ids uint8 [H,W]."""
@@ -602,7 +605,8 @@ class Renderer:
         g = np.where(ok, hit["geometry_ids"].numpy(), 0).astype(np.int64)
         p = o + t[:, None] * d
         n = hit["primitive_normals"].numpy().astype(np.float64)
-        n *= -np.sign(np.einsum("nj,nj->n", n, d) + 1e-12)[:, None] / np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
+        facing = -np.sign(np.einsum("nj,nj->n", n, d) + 1e-12)  # normals towards the camera
+        n *= (facing / np.maximum(np.linalg.norm(n, axis=1), 1e-12))[:, None]
         # Lambertian shading from one point light with hard shadows, plus ambient.
         to_light = room.light - p
         dist = np.sqrt(np.einsum("nj,nj->n", to_light, to_light))
