@@ -95,8 +95,9 @@ def _match(X, src_valid, depths_t, poses_t, Ks_t, threshold, pixel_tolerance):
     dz = cam[..., 2] - dj
     tol = torch.clamp(pixel_tolerance * dj / torch.minimum(fx, fy), min=threshold)
     ok &= dx * dx + dy * dy + dz * dz < tol * tol
-    tgt, src = torch.nonzero(ok, as_tuple=True)
-    return tgt, src, pix[tgt, src]
+    flat = torch.nonzero(ok.reshape(-1)).squeeze(1)
+    m = X.shape[0]
+    return flat // m, flat % m, pix.reshape(-1).index_select(0, flat)
 
 
 def match_pixels(depth_i, pose_i, K_i, depth_j, pose_j, K_j, threshold: float = 0.02, pixel_tolerance: float = 1.5):
@@ -161,10 +162,10 @@ def compute_view_stats(
         dest = others[tgt] * hw + pix
         for s in range(0, len(dest), _CHUNK):
             d = dest[s : s + _CHUNK]
-            sums.index_add_(0, d, PL[i, src[s : s + _CHUNK]])
+            sums.index_add_(0, d, PL[i].index_select(0, src[s : s + _CHUNK]))
             count.index_add_(0, d, torch.ones_like(d, dtype=count.dtype))
-        a = regions[i, src]
-        b = regions.reshape(-1)[dest]
+        a = regions[i].index_select(0, src)
+        b = regions.reshape(-1).index_select(0, dest)
         ok = (a >= 0) & (b >= 0)
         keys, cnt = torch.unique(a[ok] * R + b[ok], return_counts=True)
         pair_keys.append(keys)

@@ -387,3 +387,19 @@ def test_viewal_missing_views_is_a_clear_error():
     pool.views = None
     with pytest.raises(ValueError, match="views"):
         ViewALStrategy().select(pool, 2, np.random.default_rng(0))
+
+
+def test_bench_select_on_small_pools():
+    from semal_plugin.bench_select import bench_select, bench_select_scaling, synthetic_pool
+
+    r = bench_select("maxmin", 3000, 150, repeats=1)
+    assert set(r) == {"strategy", "regions", "k", "seconds", "feature_dim"}
+    assert r["regions"] == 3000 and r["k"] == 150 and r["seconds"] > 0 and r["feature_dim"] == 25
+    assert bench_select("viewal", 900, 30, repeats=1)["k"] == 30
+    rows = bench_select_scaling("coreset", 0.05, sizes=(600, 1200), repeats=1)
+    assert [(x["regions"], x["k"]) for x in rows] == [(600, 30), (1200, 60)]
+    pool = synthetic_pool(900, feature_dim=7, views=True)
+    assert pool.features.shape == (900, 7) and pool.labelled.sum() == 45
+    ov = pool.views.overlap
+    rows_, cols_ = ov.nonzero()
+    assert ov.shape == (900, 900) and np.all(pool.frames[rows_] != pool.frames[cols_])
