@@ -99,6 +99,9 @@ def test_replica_custom_split(tmp_path: Path) -> None:
     assert names == (["rgb_0", "rgb_3", "rgb_6", "rgb_9"], ["rgb_1", "rgb_4", "rgb_7"])
     scene = load_scene("replica", tmp_path / "room", test_offset=None)
     assert len(scene.test_ids) == 0 and scene.num_frames == 2
+    half = load_replica(tmp_path / "room", width=W // 2, height=H // 2)
+    assert half.image_size == (W // 2, H // 2) and half.depths.shape == (4, H // 2, W // 2)
+    np.testing.assert_allclose(half.intrinsics[0], [[W / 4, 0, W / 4], [0, W / 4, H / 4], [0, 0, 1]])
     with pytest.raises(InputError, match="multiple of train_stride"):
         load_replica(tmp_path / "room", train_stride=2, test_offset=4)
 

@@ -147,7 +147,7 @@ def check_same_size(arrays: Sequence[np.ndarray], files: Sequence[Path], referen
     for a, f in zip(arrays, files):
         if a.shape[:2] != reference:
             raise InputError(
-                f"{f}: image size {a.shape[1]}x{a.shape[0]} differs from {reference[1]}x{reference[0]} of the other frames."
+                f"{f}: image size {a.shape[1]}x{a.shape[0]} differs from {reference[1]}x{reference[0]}, the size of the first frame."
             )
 
 
@@ -188,8 +188,11 @@ def load_replica(
     classes_file: Path | None = None,
     near: float = 0.1,
     far: float = 10.0,
+    width: int | None = None,
+    height: int | None = None,
 ) -> Scene:
-    """Load a Replica sequence; `path` is the scene folder (holding Sequence_1/) or Sequence_1 itself."""
+    """Load a Replica sequence; `path` is the scene folder (holding Sequence_1/) or Sequence_1 itself.
+    `width`/`height` resize on load (the paper works at 320x240; Semantic-NeRF's renders are 640x480)."""
     path = Path(path)
     seq = _sequence_dir(path)
     numbers = sorted(
@@ -218,35 +221,44 @@ def load_replica(
     chosen = np.union1d(train_pos, test_pos)
     frames = [numbers[k] for k in chosen]
 
-    rgb_files = [seq / "rgb" / f"rgb_{i}.png" for i in frames]
-    sem_files = [seq / "semantic_class" / f"semantic_class_{i}.png" for i in frames]
-    images = parallel_map(read_rgb, rgb_files)
-    raw = parallel_map(lambda f: read_single(f, "semantic labels"), sem_files)
-    size = images[0].shape[:2]
-    check_same_size(images, rgb_files, size)
-    check_same_size(raw, sem_files, size)
-    depths = None
-    if has_depth:
-        depth_files = [seq / "depth" / f"depth_{i}.png" for i in frames]
-        depth_mm = parallel_map(lambda f: read_single(f, "depth"), depth_files)
-        check_same_size(depth_mm, depth_files, size)
-        depths = np.stack(depth_mm).astype(np.float32) / 1000.0  # mm -> m; 0 stays "no measurement"
+    ref = read_rgb(seq / "rgb" / f"rgb_{frames[0]}.png").shape[:2]
+    h, w = ref if width is None or height is None else (height, width)
+
+    def read_frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        files = [seq / "rgb" / f"rgb_{i}.png", seq / "semantic_class" / f"semantic_class_{i}.png"]
+        arrays = [read_rgb(files[0]), read_single(files[1], "semantic labels")]
+        if has_depth:
+            files.append(seq / "depth" / f"depth_{i}.png")
+            arrays.append(read_single(files[2], "depth"))
+        check_same_size(arrays, files, ref)
+        if (h, w) != ref:  # working size: colour by area, labels and depth by nearest neighbour
+            arrays = [cv2.resize(a, (w, h), interpolation=cv2.INTER_AREA if k == 0 else cv2.INTER_NEAREST)
+                      for k, a in enumerate(arrays)]  # fmt: skip
+        return arrays[0], arrays[1], arrays[2] if has_depth else None
+
+    loaded = parallel_map(read_frame, frames)
+    images = np.stack([x[0] for x in loaded])
+    raw = np.stack([x[1] for x in loaded])
+    # mm -> m; 0 stays "no measurement"
+    depths = np.stack([x[2] for x in loaded]).astype(np.float32) / 1000.0 if has_depth else None
+    del loaded
 
     if classes_file is not None:
         names = read_class_names(Path(classes_file))
     else:
         names = find_class_names([seq, seq.parent], ["classes.json", "info_semantic.json"])
-    labels, class_ids, class_names = remap_labels(np.stack(raw), names, (0,), str(seq / "semantic_class"))
+    labels, class_ids, class_names = remap_labels(raw, names, (0,), str(seq / "semantic_class"))
 
-    h, w = size
     # hfov 90 deg: fx = fy = W/2. Semantic-NeRF's cx = (W-1)/2 is for rays through integer pixel
     # coordinates; our K is continuous with pixel centres at +0.5 (semal_plugin.rays), so the same
     # rays need cx = W/2, cy = H/2.
-    K = np.array([[w / 2.0, 0.0, w / 2.0], [0.0, w / 2.0, h / 2.0], [0.0, 0.0, 1.0]])
+    # (Defined at the source size, then scaled with the working size.)
+    fy = ref[1] / 2.0 * h / ref[0]
+    K = np.array([[w / 2.0, 0.0, w / 2.0], [0.0, fy, h / 2.0], [0.0, 0.0, 1.0]])
     index = {k: j for j, k in enumerate(chosen)}
     return Scene(
         name=(seq.parent.name if seq.name.startswith("Sequence") else seq.name) or "replica",
-        images=np.stack(images),
+        images=images,
         poses=traj[frames],
         intrinsics=np.repeat(K[None], len(frames), axis=0),
         labels=labels,

@@ -382,7 +382,7 @@ def _cabinet(b: _Builder, fr: _Frame, L: float, occupied: list) -> None:
 
 
 def _door(b: _Builder, fr: _Frame, L: float, occupied: list) -> None:
-    u0 = b.rng.uniform(0.75, L - 1.6)
+    u0 = b.rng.uniform(0.75, L - 1.75)  # clear of the corner clutter of the next wall
     b.add("door", [fr(p) for p in (
         _box((u0, 0.0, 0.0), (u0 + 0.9, 0.04, 2.05)),
         _box((u0 - 0.06, 0.0, 0.0), (u0, 0.06, 2.11)),
