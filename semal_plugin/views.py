@@ -137,9 +137,13 @@ def compute_view_stats(
     D = _as_tensor(depths, device)
     T = _as_tensor(poses, device)
     Ks = _as_tensor(intrinsics, device)
-    regions = _as_tensor(region_maps, device, torch.int64).reshape(n, hw)
-    if D.shape != (n, h, w) or regions.shape[0] != n or T.shape != (n, 4, 4) or Ks.shape != (n, 3, 3):
-        raise ValueError("compute_view_stats: probs, depths, region_maps, poses and intrinsics disagree in shape")
+    regions = _as_tensor(region_maps, device, torch.int64)
+    if D.shape != (n, h, w) or regions.shape != (n, h, w) or T.shape != (n, 4, 4) or Ks.shape != (n, 3, 3):
+        raise ValueError(
+            f"compute_view_stats: shapes disagree: probs {tuple(P.shape)}, depths {tuple(D.shape)}, "
+            f"region_maps {tuple(regions.shape)}, poses {tuple(T.shape)}, intrinsics {tuple(Ks.shape)}"
+        )
+    regions = regions.reshape(n, hw)
     R = int(num_regions) if num_regions is not None else int(regions.max().item()) + 1
 
     P = P.reshape(n, hw, C)
@@ -171,14 +175,17 @@ def compute_view_stats(
         pair_keys.append(keys)
         pair_counts.append(cnt)
 
-    # Final per-pixel scores in float64 (the KL form above cancels for near-identical views).
-    sums, count = sums.double(), count.double()
-    own = PL.reshape(n * hw, 2 * C).double()
-    mean = sums[:, :C] / count[:, None]
-    ve_pix = -(mean * torch.log(mean.clamp_min(eps))).sum(-1)
-    neg_h = (own[:, :C] * own[:, C:]).sum(-1)
-    vd_pix = (neg_h * count - (own[:, :C] * sums[:, C:]).sum(-1)) / count
-    vd_pix = vd_pix.clamp_min(0.0)
+    # Final per-pixel scores in float64 (the KL form above cancels for near-identical views), one
+    # frame at a time to bound the memory.
+    ve_pix = torch.empty(n * hw, dtype=torch.float64, device=device)
+    vd_pix = torch.empty(n * hw, dtype=torch.float64, device=device)
+    for j in range(n):
+        sl = slice(j * hw, (j + 1) * hw)
+        acc, cnt, own = sums[sl].double(), count[sl].double(), PL[j].double()
+        mean = acc[:, :C] / cnt[:, None]
+        ve_pix[sl] = -(mean * torch.log(mean.clamp_min(eps))).sum(-1)
+        neg_h = (own[:, :C] * own[:, C:]).sum(-1)
+        vd_pix[sl] = ((neg_h * cnt - (own[:, :C] * acc[:, C:]).sum(-1)) / cnt).clamp_min(0.0)
 
     reg = regions.reshape(-1)
     inside = reg >= 0

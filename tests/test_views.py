@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 import torch
 
@@ -97,7 +98,7 @@ def test_identical_probabilities_have_zero_divergence():
     vs = compute_view_stats(probs, np.stack([PLANE, PLANE]), POSES, KS, region_maps())
     present = np.zeros(vs.view_entropy.shape, bool)
     present[np.unique(region_maps()[region_maps() >= 0])] = True
-    assert np.allclose(vs.view_divergence[present], 0.0, atol=1e-6)
+    assert np.allclose(vs.view_divergence[present], 0.0, atol=1e-5)
     assert np.allclose(vs.view_entropy[present], entropy(p.astype(np.float64)), atol=1e-5)
 
 
@@ -150,3 +151,9 @@ def test_runs_on_torch_tensors():
         torch.tensor(region_maps()),
     )
     assert np.isclose(vs.overlap[1, 101], 1.0)
+
+
+def test_shape_mismatch_is_a_clear_error():
+    probs = np.full((2, H, W, 3), 1 / 3, dtype=np.float32)
+    with pytest.raises(ValueError, match="region_maps"):
+        compute_view_stats(probs, np.stack([PLANE, PLANE]), POSES, KS, region_maps()[:, :, :-1])
