@@ -56,22 +56,24 @@ class GreedySpace:
         self.h = None if half_unary is None else np.ascontiguousarray(half_unary, dtype=np.float32)
         self.squared = len(self.z) == 1 and self.h is None
 
-    def _tile(self, rows: np.ndarray, cols: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """d'(rows, cols) without the h(rows) term; squared distance in squared mode."""
+    def _dist(self, zs: list[np.ndarray], ws: list[np.ndarray], hc, out: np.ndarray | None = None) -> np.ndarray:
+        """d'(x, y) without the h(x) term (squared distance in squared mode) for gathered rows
+        zs[b] = z_b[rows] and columns ws[b] = w_b[cols] ([len(cols), d_b]); hc = h[cols] or None."""
         acc = None
-        for z, w in zip(self.z, self.w):
-            g = np.matmul(z[rows], w[cols].T, out=out if acc is None else None)
+        for z, w in zip(zs, ws):
+            g = np.matmul(z, w.T, out=out if acc is None else None)
             if not self.squared:
                 np.maximum(g, 0.0, out=g)
                 np.sqrt(g, out=g)
             acc = g if acc is None else np.add(acc, g, out=acc)
-        if self.h is not None:
-            acc += self.h[cols][None, :]
+        if hc is not None:
+            acc += hc[None, :]
         return acc
 
     def pairwise(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """d'(rows, cols) as a dense [len(rows), len(cols)] float32 matrix (squared if self.squared)."""
-        acc = self._tile(np.asarray(rows), np.asarray(cols))
+        rows, cols = np.asarray(rows), np.asarray(cols)
+        acc = self._dist([z[rows] for z in self.z], [w[cols] for w in self.w], None if self.h is None else self.h[cols])
         if self.squared:
             np.maximum(acc, 0.0, out=acc)
         if self.h is not None:
@@ -90,13 +92,16 @@ class GreedySpace:
             return out
         cb = min(nc, _COLS)
         rb = max(1, _TILE // cb)
+        zs = [z[rows] for z in self.z]
+        ws = [w[centres] for w in self.w]
+        hc = None if self.h is None else self.h[centres]
         buf = np.empty((min(rb, nr), cb), dtype=np.float32)
         for r0 in range(0, nr, rb):
-            r = rows[r0 : r0 + rb]
+            zr = [z[r0 : r0 + rb] for z in zs]
             best = out[r0 : r0 + rb]
             for c0 in range(0, nc, cb):
-                c = centres[c0 : c0 + cb]
-                g = self._tile(r, c, out=buf[: len(r), : len(c)])
+                wc = [w[c0 : c0 + cb] for w in ws]
+                g = self._dist(zr, wc, None if hc is None else hc[c0 : c0 + cb], out=buf[: len(best), : len(wc[0])])
                 np.minimum(best, g.min(1), out=best)
         if self.squared:
             np.maximum(out, 0.0, out=out)
