@@ -12,7 +12,10 @@ grow), so indices are computed for two level groups with broadcasting, offset in
 table, and fetched with ONE gather. Index math is int32: dense indices are far below 2^31, and the
 hash only needs the low log2(T) bits of each product, which int32 wrap-around keeps (the primes are
 used as their two's-complement int32 values; tests/test_hash_grid.py checks the result against an
-exact uint64 reference).
+exact uint64 reference). Per-point work is laid out [level, corner, point] with the points
+innermost, so every broadcast runs over long contiguous rows (with the points outermost, the
+innermost dimensions are the 2 vertices of an axis or the 2 features, and the elementwise
+kernels slow down several-fold on the CPU).
 """
 
 from __future__ import annotations
@@ -56,70 +59,70 @@ class HashEncoding(nn.Module):
         self.table_size = 1 << log2_table_size
         self.resolutions = level_resolutions(num_levels, base_resolution, max_resolution)
         dense = [(r + 1) ** 3 <= self.table_size for r in self.resolutions]
-        self.num_dense = sum(dense)  # a prefix, since resolutions grow with the level
+        self.num_dense = k = sum(dense)  # a prefix, since resolutions grow with the level
         sizes = [(r + 1) ** 3 if d else self.table_size for r, d in zip(self.resolutions, dense)]
-        offsets = [0]
-        for s in sizes[:-1]:
-            offsets.append(offsets[-1] + s)
+        # Hashed levels start at a multiple of T (the dense block is padded), so a hashed row is
+        # offset | hash: the offset bits lie above the hash bits and survive the xor unchanged.
+        offsets, end = [], 0
+        for lvl, size in enumerate(sizes):
+            if lvl == k:
+                end = -(-end // self.table_size) * self.table_size
+            offsets.append(end)
+            end += size
+        if end >= 1 << 31:
+            raise ValueError("hash table too large for int32 indices")
         self.level_sizes = sizes
         self.level_offsets = offsets
-        if offsets[-1] + sizes[-1] >= 1 << 31:
-            raise ValueError("hash table too large for int32 indices")
         # Instant-NGP initialises the table uniformly in [-1e-4, 1e-4].
-        self.table = nn.Parameter(
-            torch.empty(offsets[-1] + sizes[-1], features_per_level).uniform_(-init_scale, init_scale)
-        )
-        k = self.num_dense
+        self.table = nn.Parameter(torch.empty(end, features_per_level).uniform_(-init_scale, init_scale))
         res = torch.tensor(self.resolutions, dtype=torch.float32)
-        self.register_buffer("res", res, persistent=False)
-        self.register_buffer("res_i", res.to(torch.int32), persistent=False)
-        self.register_buffer("offsets", torch.tensor(offsets, dtype=torch.int32), persistent=False)
-        # Dense strides per level and axis: index = x + y (N+1) + z (N+1)^2.
-        r1 = torch.tensor([r + 1 for r in self.resolutions[:k]], dtype=torch.int32)
-        self.register_buffer("dense_strides", torch.stack([torch.ones_like(r1), r1, r1 * r1], -1), persistent=False)
-        self.register_buffer("primes", torch.tensor(_PRIMES_I32, dtype=torch.int32), persistent=False)
+        self.register_buffer("res", res[:, None, None], persistent=False)  # [L, 1, 1]
+        # Per level and axis, the multiplier of the vertex coordinate: dense strides
+        # (1, N+1, (N+1)^2) or the hash primes; the (lower, upper) vertex pair adds (0, multiplier).
+        mult = torch.tensor(
+            [[1, r + 1, (r + 1) ** 2] if d else list(_PRIMES_I32) for r, d in zip(self.resolutions, dense)],
+            dtype=torch.int32,
+        )
+        self.register_buffer("mult", mult[..., None], persistent=False)  # [L, 3, 1]
+        step = mult[..., None, None] * torch.tensor([0, 1], dtype=torch.int32)[:, None]
+        self.register_buffer("pair_step", step, persistent=False)  # [L, 3, 2, 1]
+        # Hashed levels keep the low log2(T) bits (& replaces % for a power-of-two T); dense keep all.
+        mask = torch.tensor([-1 if d else self.table_size - 1 for d in dense], dtype=torch.int32)
+        self.register_buffer("mask", mask[:, None, None, None], persistent=False)
+        self.register_buffer("offsets", torch.tensor(offsets, dtype=torch.int32)[:, None, None], persistent=False)
+        self.register_buffer("one_zero", torch.tensor([[1.0], [0.0]]), persistent=False)
+        self.register_buffer("minus_plus", torch.tensor([[-1.0], [1.0]]), persistent=False)
 
     @property
     def output_dim(self) -> int:
         return self.num_levels * self.features_per_level
 
     def corners(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Table rows and trilinear weights of the 8 vertices per level: [N, L, 8] int32 and float.
-
-        Corner order is (dx, dy, dz) in binary with dz fastest.
-        """
-        pos = x.clamp(0.0, 1.0)[:, None, :] * self.res[:, None]  # [N, L, 3]
+        """Table rows and trilinear weights of the 8 vertices per level of points x [N, 3]:
+        [L, 8, N] int32 and float, corner c = 4 dx + 2 dy + dz."""
+        n, k = x.shape[0], self.num_dense
+        pos = x.clamp(0.0, 1.0).t().contiguous()[None] * self.res  # [L, 3, N], points innermost
         # A point on the upper face belongs to the last cell (weight 1 on its upper vertices).
-        p0 = torch.minimum(pos.floor(), (self.res - 1)[:, None]).to(torch.int32)
+        p0 = torch.minimum(pos.floor(), self.res - 1)
         frac = pos - p0
-        k = self.num_dense
-        parts = []
-        if k > 0:
-            a = p0[:, :k] * self.dense_strides  # [N, k, 3]
-            s = self.dense_strides
-            ax = torch.stack([a[..., 0], a[..., 0] + s[:, 0]], -1)  # [N, k, 2]
-            ay = torch.stack([a[..., 1], a[..., 1] + s[:, 1]], -1)
-            az = torch.stack([a[..., 2], a[..., 2] + s[:, 2]], -1)
-            parts.append(ax[..., :, None, None] + ay[..., None, :, None] + az[..., None, None, :])
-        if k < self.num_levels:
-            h = p0[:, k:] * self.primes  # wraps mod 2^32; only the low bits matter
-            p = self.primes
-            hx = torch.stack([h[..., 0], h[..., 0] + p[0]], -1)
-            hy = torch.stack([h[..., 1], h[..., 1] + p[1]], -1)
-            hz = torch.stack([h[..., 2], h[..., 2] + p[2]], -1)
-            hashed = hx[..., :, None, None] ^ hy[..., None, :, None] ^ hz[..., None, None, :]
-            parts.append(hashed & (self.table_size - 1))
-        idx = parts[0] if len(parts) == 1 else torch.cat(parts, 1)
-        idx = idx.reshape(x.shape[0], self.num_levels, 8) + self.offsets[:, None]
-        wx = torch.stack([1 - frac[..., 0], frac[..., 0]], -1)
-        wy = torch.stack([1 - frac[..., 1], frac[..., 1]], -1)
-        wz = torch.stack([1 - frac[..., 2], frac[..., 2]], -1)
-        w = (wx[..., :, None, None] * wy[..., None, :, None] * wz[..., None, None, :]).reshape(idx.shape)
-        return idx, w
+        # Per axis, the (lower, upper) vertex terms [L, 3, 2, N]; int32 products wrap mod 2^32,
+        # which keeps the low bits the hash needs. The level offset goes into the x terms.
+        pair = (p0.to(torch.int32) * self.mult)[:, :, None, :] + self.pair_step
+        pair &= self.mask
+        pair[:, 0] += self.offsets
+        px, py, pz = pair[:, 0, :, None, None], pair[:, 1, None, :, None], pair[:, 2, None, None, :]
+        idx = torch.empty(self.num_levels, 2, 2, 2, n, dtype=torch.int32, device=x.device)
+        if k > 0:  # dense: x + y (N+1) + z (N+1)^2
+            torch.add(px[:k] + py[:k], pz[:k], out=idx[:k])
+        if k < self.num_levels:  # hashed: (x p1) xor (y p2) xor (z p3)
+            torch.bitwise_xor(px[k:] ^ py[k:], pz[k:], out=idx[k:])
+        wp = frac[:, :, None, :] * self.minus_plus + self.one_zero  # (1 - f, f) per axis
+        w = wp[:, 0, :, None, None] * wp[:, 1, None, :, None] * wp[:, 2, None, None, :]
+        return idx.view(self.num_levels, 8, n), w.view(self.num_levels, 8, n)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         idx, w = self.corners(x)
-        return _TrilinearGather.apply(self.table, idx, w).reshape(x.shape[0], self.output_dim)
+        return _TrilinearGather.apply(self.table, idx, w)
 
 
 def _gather_rows(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -131,26 +134,34 @@ def _gather_rows(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
 
 
 class _TrilinearGather(torch.autograd.Function):
-    """out[n, l] = sum_c w[n, l, c] table[idx[n, l, c]], with a hand-written backward: one
-    index_add_ of the weighted output gradient into the table, instead of autograd's index_put_
-    (accumulate) of the gathered [N, L, 8, F] block followed by the blend's own backward."""
+    """(table [T, F], idx [L, 8, N], w [L, 8, N]) -> [N, L*F], out[n, l] = sum_c w table[idx].
+
+    The backward is hand-written: one index_add_ of the weighted output gradient into the table
+    (autograd would index_put_ the gathered block and differentiate the blend separately)."""
 
     @staticmethod
     def forward(ctx, table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        feats = _gather_rows(table, idx.reshape(-1)).view(*idx.shape, table.shape[1])  # the one gather
-        ctx.save_for_backward(idx, w, table if ctx.needs_input_grad[2] else None)
+        n_lvl, _, n = idx.shape
+        f = table.shape[1]
+        feats = _gather_rows(table, idx.reshape(-1)).view(n_lvl, 8, n * f)  # the one gather
+        # The weights repeated per feature keep the product a plain contiguous multiply.
+        wf = w[..., None].expand(n_lvl, 8, n, f).reshape(n_lvl, 8, n * f)
+        out = (feats * wf).sum(1)  # [L, N*F]
+        ctx.save_for_backward(idx, wf, table if ctx.needs_input_grad[2] else None)
         ctx.table_shape = table.shape
-        return (feats * w[..., None]).sum(2)
+        return out.view(n_lvl, n, f).transpose(0, 1).reshape(n, n_lvl * f)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
-        idx, w, table = ctx.saved_tensors
-        flat = idx.reshape(-1).long()  # index_add_ is far slower with int32 indices on the CPU
+        idx, wf, table = ctx.saved_tensors
+        n_lvl, _, n = idx.shape
+        f = ctx.table_shape[1]
+        g = grad_out.reshape(n, n_lvl, f).transpose(0, 1).reshape(n_lvl, 1, n * f)
         grad_table = grad_w = None
         if ctx.needs_input_grad[0]:
-            rows = (grad_out[:, :, None, :] * w[..., None]).reshape(flat.shape[0], -1)
-            grad_table = grad_out.new_zeros(ctx.table_shape).index_add_(0, flat, rows)
+            # index_add_ is far slower with int32 indices on the CPU, hence the int64 copy.
+            grad_table = grad_out.new_zeros(ctx.table_shape).index_add_(0, idx.reshape(-1).long(), (g * wf).view(-1, f))
         if ctx.needs_input_grad[2]:  # only when the input points themselves need gradients
-            feats = _gather_rows(table, idx.reshape(-1)).view(*idx.shape, -1)
-            grad_w = (feats * grad_out[:, :, None, :]).sum(-1)
+            feats = _gather_rows(table, idx.reshape(-1)).view(n_lvl, 8, n * f)
+            grad_w = (feats * g).view(n_lvl, 8, n, f).sum(-1)
         return grad_table, None, grad_w

@@ -80,8 +80,8 @@ def test_gradients_match_autograd_of_a_plain_gather():
     (enc(x) * g).sum().backward()
     got_table, got_x = enc.table.grad.clone(), x.grad.clone()
     enc.table.grad, x.grad = None, None
-    idx, w = enc.corners(x)
-    ref = (enc.table[idx.long()] * w[..., None]).sum(2).reshape(64, -1)
+    idx, w = enc.corners(x)  # [L, 8, N]
+    ref = (enc.table[idx.long()] * w[..., None]).sum(1).permute(1, 0, 2).reshape(64, -1)
     (ref * g).sum().backward()
     torch.testing.assert_close(got_table, enc.table.grad)
     torch.testing.assert_close(got_x, x.grad)
