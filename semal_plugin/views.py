@@ -15,8 +15,8 @@ For each pixel u of frame j, with the set V_j(u) of probabilities landing on it 
 Region scores are means over the region's pixels. overlap[a, b] = fraction of region a's pixels
 that land in region b of another frame and pass the occlusion test (scipy CSR [R, R]).
 
-Vectorised in torch on the device of the inputs (or `device`): one pass per source frame against
-all other frames at once; no loop over pixels.
+Vectorised in torch on the device of the inputs (or `device`): a few source frames per step, each
+against all other frames at once; no loop over pixels.
 """
 
 from __future__ import annotations
@@ -28,6 +28,9 @@ import torch
 from .stats import ViewStats
 
 _CHUNK = 1 << 18  # correspondences per accumulation step (bounds the [m, C] temporaries)
+# Source-target-pixel triples per dense matching step: few, large torch ops (each op is a kernel
+# launch on a GPU and a thread-pool wake-up on a CPU) at a bounded memory (~100 MB).
+_BATCH = 1 << 21
 
 
 def _as_tensor(x, device, dtype=torch.float32) -> torch.Tensor:
@@ -75,20 +78,24 @@ def _pixel_of(cam: torch.Tensor, K: torch.Tensor):
     return torch.floor(x), torch.floor(y), z
 
 
-def _match(X, src_valid, depths_t, poses_t, Ks_t, threshold, pixel_tolerance):
-    """Correspondences of source points X [m, 3] (valid mask [m]) into target frames (batched over
-    the leading dim of depths_t [t, h, w], poses_t, Ks_t): returns (target, src_index, tgt_pixel).
-    Dense over [t, m] until the final mask; the occlusion distance is measured in the target
+def _match(X, src_valid, depths_t, poses_t, Ks_t, threshold, pixel_tolerance, exclude=None):
+    """Correspondences of G source frames' points X [G, m, 3] (valid mask [G, m]) into t target
+    frames (depths_t [t, h, w], poses_t [t, 4, 4], Ks_t [t, 3, 3]); exclude [G, t] drops pairs
+    (a frame and itself). Returns (source g, target, source point index, target pixel index).
+    Dense over [G, t, m] until the final mask; the occlusion distance is measured in the target
     camera frame (a rigid motion preserves it), so no per-correspondence pose is gathered."""
+    G, m = X.shape[:2]
     t, h, w = depths_t.shape
-    cam = _camera(X.expand(t, *X.shape), poses_t)  # [t, m, 3]
-    col, row, z = _pixel_of(cam, Ks_t)
-    ok = src_valid[None] & (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    cam = _camera(X[:, None], poses_t[None])  # [G, t, m, 3]
+    col, row, z = _pixel_of(cam, Ks_t[None])
+    ok = src_valid[:, None] & (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    if exclude is not None:
+        ok &= ~exclude[:, :, None]
     pix = torch.where(ok, row * w + col, torch.zeros_like(col)).long()
-    dj = torch.gather(depths_t.reshape(t, -1), 1, pix)
+    dj = torch.gather(depths_t.reshape(1, t, h * w).expand(G, t, h * w), 2, pix)
     ok &= dj > 0
-    fx, fy = Ks_t[:, 0, 0, None], Ks_t[:, 1, 1, None]
-    cx, cy = Ks_t[:, 0, 2, None], Ks_t[:, 1, 2, None]
+    fx, fy = Ks_t[None, :, 0, 0, None], Ks_t[None, :, 1, 1, None]
+    cx, cy = Ks_t[None, :, 0, 2, None], Ks_t[None, :, 1, 2, None]
     # Target pixel centre back-projected with its depth, in target camera coordinates.
     dx = cam[..., 0] - ((pix % w).to(X.dtype) + 0.5 - cx) / fx * dj
     dy = cam[..., 1] - ((pix // w).to(X.dtype) + 0.5 - cy) / fy * dj
@@ -96,8 +103,8 @@ def _match(X, src_valid, depths_t, poses_t, Ks_t, threshold, pixel_tolerance):
     tol = torch.clamp(pixel_tolerance * dj / torch.minimum(fx, fy), min=threshold)
     ok &= dx * dx + dy * dy + dz * dz < tol * tol
     flat = torch.nonzero(ok.reshape(-1)).squeeze(1)
-    m = X.shape[0]
-    return flat // m, flat % m, pix.reshape(-1).index_select(0, flat)
+    g, rem = flat // (t * m), flat % (t * m)
+    return g, rem // m, rem % m, pix.reshape(-1).index_select(0, flat)
 
 
 def match_pixels(depth_i, pose_i, K_i, depth_j, pose_j, K_j, threshold: float = 0.02, pixel_tolerance: float = 1.5):
@@ -107,8 +114,9 @@ def match_pixels(depth_i, pose_i, K_i, depth_j, pose_j, K_j, threshold: float = 
     di, dj = _as_tensor(depth_i, dev), _as_tensor(depth_j, dev)
     X = backproject(di, _as_tensor(pose_i, dev), _as_tensor(K_i, dev))
     valid = (di.reshape(-1) > 0) & torch.isfinite(di.reshape(-1))
-    _, src, pix = _match(
-        X, valid, dj[None], _as_tensor(pose_j, dev)[None], _as_tensor(K_j, dev)[None], threshold, pixel_tolerance
+    _, _, src, pix = _match(
+        X[None], valid[None], dj[None], _as_tensor(pose_j, dev)[None], _as_tensor(K_j, dev)[None],
+        threshold, pixel_tolerance,
     )
     return src.cpu().numpy(), pix.cpu().numpy()
 
@@ -155,21 +163,27 @@ def compute_view_stats(
     # Per target pixel (flat j * hw + u'), the pixel's own view included: count, sum of the landing
     # P and sum of the landing log P. KL(P_j || P_i) = sum P_j log P_j - P_j . log P_i, so the
     # mean KL needs only these sums: VD = (H_neg * count - P_j . sum log P_i) / count.
-    sums = PL.reshape(n * hw, 2 * C).clone()
+    flat_pl = PL.reshape(n * hw, 2 * C)
+    flat_reg = regions.reshape(-1)
+    sums = flat_pl.clone()
     count = torch.ones(n * hw, device=device)
     pair_keys, pair_counts = [], []
-    for i in range(n):
-        others = torch.tensor([j for j in range(n) if j != i], device=device, dtype=torch.long)
-        if len(others) == 0:
-            continue
-        tgt, src, pix = _match(X[i], valid[i], D[others], T[others], Ks[others], threshold, pixel_tolerance)
-        dest = others[tgt] * hw + pix
+    frames = torch.arange(n, device=device)
+    group = max(1, _BATCH // (n * hw))  # source frames per dense [G, n, hw] step
+    for i0 in range(0, n, group):
+        i1 = min(n, i0 + group)
+        g, tgt, src, pix = _match(
+            X[i0:i1], valid[i0:i1], D, T, Ks, threshold, pixel_tolerance,
+            exclude=frames[i0:i1, None] == frames[None],
+        )
+        src = (i0 + g) * hw + src
+        dest = tgt * hw + pix
         for s in range(0, len(dest), _CHUNK):
             d = dest[s : s + _CHUNK]
-            sums.index_add_(0, d, PL[i].index_select(0, src[s : s + _CHUNK]))
+            sums.index_add_(0, d, flat_pl.index_select(0, src[s : s + _CHUNK]))
             count.index_add_(0, d, torch.ones_like(d, dtype=count.dtype))
-        a = regions[i].index_select(0, src)
-        b = regions.reshape(-1).index_select(0, dest)
+        a = flat_reg.index_select(0, src)
+        b = flat_reg.index_select(0, dest)
         ok = (a >= 0) & (b >= 0)
         keys, cnt = torch.unique(a[ok] * R + b[ok], return_counts=True)
         pair_keys.append(keys)
