@@ -30,8 +30,6 @@ whenever the labelled set is not empty).
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import numpy as np
 
 from semal_plugin.stats import PoolStats
@@ -75,8 +73,8 @@ def _needs(use_entropy: bool, use_feature: bool, use_spatial: bool) -> frozenset
 class MaxMin(Strategy):
     """Max-min diversification over any non-empty combination of the three terms."""
 
-    name: ClassVar[str] = "maxmin"
-    needs: ClassVar[frozenset[str]] = _needs(True, True, True)
+    name = "maxmin"
+    needs = _needs(True, True, True)
 
     def __init__(self, use_entropy: bool = True, use_feature: bool = True, use_spatial: bool = True):
         if not (use_entropy or use_feature or use_spatial):
