@@ -13,9 +13,9 @@ table, and fetched with ONE gather. Index math is int32: dense indices are far b
 hash only needs the low log2(T) bits of each product, which int32 wrap-around keeps (the primes are
 used as their two's-complement int32 values; tests/test_hash_grid.py checks the result against an
 exact uint64 reference). Per-point work is laid out [level, corner, point] with the points
-innermost, so every broadcast runs over long contiguous rows (with the points outermost, the
-innermost dimensions are the 2 vertices of an axis or the 2 features, and the elementwise
-kernels slow down several-fold on the CPU).
+innermost, and the table is stored feature-major ([F, rows]), so every elementwise kernel runs
+over long contiguous rows: with the points outermost, the innermost dimensions are the 2 vertices
+of an axis or the 2 features, and the same kernels run several times slower on the CPU.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class HashEncoding(nn.Module):
         self.level_sizes = sizes
         self.level_offsets = offsets
         # Instant-NGP initialises the table uniformly in [-1e-4, 1e-4].
-        self.table = nn.Parameter(torch.empty(end, features_per_level).uniform_(-init_scale, init_scale))
+        self.table = nn.Parameter(torch.empty(features_per_level, end).uniform_(-init_scale, init_scale))
         res = torch.tensor(self.resolutions, dtype=torch.float32)
         self.register_buffer("res", res[:, None, None], persistent=False)  # [L, 1, 1]
         # Per level and axis, the multiplier of the vertex coordinate: dense strides
@@ -121,47 +121,37 @@ class HashEncoding(nn.Module):
         return idx.view(self.num_levels, 8, n), w.view(self.num_levels, 8, n)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[N, L*F] features, level-major (a transposed view: the linear layers that read it take
+        it without a copy)."""
         idx, w = self.corners(x)
-        return _TrilinearGather.apply(self.table, idx, w)
-
-
-def _gather_rows(table: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """table[idx] for flat int32 idx, [M, F]. Rows of two float32 are fetched as single 8-byte
-    elements (a float64 view): a 1-D index_select is several times faster than row indexing."""
-    if table.dtype == torch.float32 and table.shape[1] == 2 and table.is_contiguous():
-        return table.view(torch.float64).view(-1).index_select(0, idx).view(torch.float32).view(-1, 2)
-    return table.index_select(0, idx)
+        out = _TrilinearGather.apply(self.table, idx.long(), w)  # [F, L, N]
+        return out.transpose(0, 1).reshape(self.output_dim, x.shape[0]).t()
 
 
 class _TrilinearGather(torch.autograd.Function):
-    """(table [T, F], idx [L, 8, N], w [L, 8, N]) -> [N, L*F], out[n, l] = sum_c w table[idx].
+    """(table [F, T], idx [L, 8, N] int64, w [L, 8, N]) -> [F, L, N]: sum_c w[l, c, n] table[:, idx[l, c, n]].
 
-    The backward is hand-written: one index_add_ of the weighted output gradient into the table
-    (autograd would index_put_ the gathered block and differentiate the blend separately)."""
+    One gather for all levels and features (index_select along the rows of the feature-major
+    table). The backward is hand-written: one index_add_ of the weighted output gradient into the
+    table (autograd would index_put_ the gathered block and differentiate the blend separately).
+    """
 
     @staticmethod
     def forward(ctx, table: torch.Tensor, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        n_lvl, _, n = idx.shape
-        f = table.shape[1]
-        feats = _gather_rows(table, idx.reshape(-1)).view(n_lvl, 8, n * f)  # the one gather
-        # The weights repeated per feature keep the product a plain contiguous multiply.
-        wf = w[..., None].expand(n_lvl, 8, n, f).reshape(n_lvl, 8, n * f)
-        out = (feats * wf).sum(1)  # [L, N*F]
-        ctx.save_for_backward(idx, wf, table if ctx.needs_input_grad[2] else None)
+        feats = table.index_select(1, idx.view(-1)).view(table.shape[0], *idx.shape)  # the one gather
+        ctx.save_for_backward(idx, w, table if ctx.needs_input_grad[2] else None)
         ctx.table_shape = table.shape
-        return out.view(n_lvl, n, f).transpose(0, 1).reshape(n, n_lvl * f)
+        return (feats * w).sum(2)
 
     @staticmethod
     def backward(ctx, grad_out: torch.Tensor):
-        idx, wf, table = ctx.saved_tensors
-        n_lvl, _, n = idx.shape
-        f = ctx.table_shape[1]
-        g = grad_out.reshape(n, n_lvl, f).transpose(0, 1).reshape(n_lvl, 1, n * f)
+        idx, w, table = ctx.saved_tensors
+        g = grad_out.contiguous()[:, :, None, :]  # [F, L, 1, N]
         grad_table = grad_w = None
         if ctx.needs_input_grad[0]:
-            # index_add_ is far slower with int32 indices on the CPU, hence the int64 copy.
-            grad_table = grad_out.new_zeros(ctx.table_shape).index_add_(0, idx.reshape(-1).long(), (g * wf).view(-1, f))
+            rows = (g * w).view(g.shape[0], -1)
+            grad_table = grad_out.new_zeros(ctx.table_shape).index_add_(1, idx.view(-1), rows)
         if ctx.needs_input_grad[2]:  # only when the input points themselves need gradients
-            feats = _gather_rows(table, idx.reshape(-1)).view(n_lvl, 8, n * f)
-            grad_w = (feats * g).view(n_lvl, 8, n, f).sum(-1)
+            feats = table.index_select(1, idx.view(-1)).view(table.shape[0], *idx.shape)
+            grad_w = (feats * g).sum(0)
         return grad_table, None, grad_w

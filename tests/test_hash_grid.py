@@ -40,7 +40,7 @@ def test_encoding_equals_trilinear_reference(log2t):
     x = torch.rand(500, 3)
     x[:5] = torch.tensor([[0, 0, 0], [1, 1, 1], [1, 0, 0.5], [0.25, 0.5, 0.75], [0.999, 1e-7, 1]])
     got = enc(x).detach().numpy().reshape(500, 4, 2)
-    table = enc.table.detach().numpy()
+    table = enc.table.detach().numpy().T  # [rows, F]
     for level, r in enumerate(enc.resolutions):
         grid = table[_vertex_rows(enc, level)]  # [r+1, r+1, r+1, F]
         axis = np.arange(r + 1, dtype=np.float64)
@@ -53,7 +53,7 @@ def test_gradient_reaches_exactly_the_eight_corners_per_level():
     assert 0 < enc.num_dense < enc.num_levels  # both kinds of level
     x = torch.tensor([[0.31, 0.62, 0.47]])
     enc(x).sum().backward()
-    grad = enc.table.grad.abs().sum(1).numpy()
+    grad = enc.table.grad.abs().sum(0).numpy()
     expected = np.zeros_like(grad, dtype=bool)
     for level, r in enumerate(enc.resolutions):
         p0 = np.floor(x.numpy()[0] * r).astype(int)
@@ -66,7 +66,7 @@ def test_gradient_reaches_exactly_the_eight_corners_per_level():
     # The gradient of a level's summed output w.r.t. its corner rows is the trilinear weights: they sum to 1.
     for level in range(enc.num_levels):
         lo, hi = enc.level_offsets[level], enc.level_offsets[level] + enc.level_sizes[level]
-        np.testing.assert_allclose(enc.table.grad[lo:hi, 0].sum().item(), 1.0, atol=1e-6)
+        np.testing.assert_allclose(enc.table.grad[0, lo:hi].sum().item(), 1.0, atol=1e-6)
 
 
 def test_gradients_match_autograd_of_a_plain_gather():
@@ -81,7 +81,7 @@ def test_gradients_match_autograd_of_a_plain_gather():
     got_table, got_x = enc.table.grad.clone(), x.grad.clone()
     enc.table.grad, x.grad = None, None
     idx, w = enc.corners(x)  # [L, 8, N]
-    ref = (enc.table[idx.long()] * w[..., None]).sum(1).permute(1, 0, 2).reshape(64, -1)
+    ref = (enc.table[:, idx.long()] * w).sum(2).permute(2, 1, 0).reshape(64, -1)
     (ref * g).sum().backward()
     torch.testing.assert_close(got_table, enc.table.grad)
     torch.testing.assert_close(got_x, x.grad)
