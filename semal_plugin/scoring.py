@@ -86,5 +86,5 @@ def _view_stats(field: FieldModel, scene: Scene, regions: Regions, view_width: i
     cols = np.minimum(np.arange(wr) * s + s // 2, w - 1)
     maps = regions.maps[:, rows][:, :, cols]
     return compute_view_stats(
-        np.stack(probs), np.stack(depths), scene.poses[scene.train_ids], np.stack(Ks), maps
+        np.stack(probs), np.stack(depths), scene.poses[scene.train_ids], np.stack(Ks), maps, num_regions=regions.num_regions
     )
