@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 from scipy.interpolate import RegularGridInterpolator
 
 from semal_plugin.adapters.hash_encoding import PRIMES, HashEncoding, level_resolutions
+from semal_plugin.adapters.hash_grid import HashGridField, spherical_harmonics
+from semal_plugin.field import get_adapter
+from semal_plugin.metrics import compute_metrics
+from semal_plugin.rays import frame_rays
+from semal_plugin.rendering import alpha_weights, stratified_samples
 
 
 def test_level_resolutions_follow_the_growth_factor():
@@ -85,3 +92,137 @@ def test_gradients_match_autograd_of_a_plain_gather():
     (ref * g).sum().backward()
     torch.testing.assert_close(got_table, enc.table.grad)
     torch.testing.assert_close(got_x, x.grad)
+
+
+def test_spherical_harmonics_are_orthonormal():
+    """Monte Carlo over the sphere: E[Y_i Y_j] * 4 pi = identity for the 16 coefficients of degree 4."""
+    d = torch.nn.functional.normalize(torch.randn(400_000, 3, generator=torch.Generator().manual_seed(0)), dim=-1)
+    y = spherical_harmonics(d.double(), 4)
+    gram = (y.T @ y) / len(d) * 4 * np.pi
+    np.testing.assert_allclose(gram.numpy(), np.eye(16), atol=0.02)
+
+
+# ----- the adapter end to end, on the tiny built-in room --------------------------------------
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    """The fields here are tiny: two intra-op threads only add synchronisation, which on a shared,
+    oversubscribed 2-core machine slowed these fits down by over 20x."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from semal_plugin.datasets.synthetic import synthetic_scene
+
+    return synthetic_scene(seed=0, width=48, height=36, num_frames=30, cache_dir=tmp_path_factory.mktemp("hg"))
+
+
+def _train_labels(scene):
+    return scene.labels[scene.train_ids].astype(np.int64)
+
+
+def _predict(field, scene, frames):
+    w, h = scene.image_size
+    return np.stack([field.render_frame(scene, int(f)).logits.argmax(-1).numpy().reshape(h, w) for f in frames])
+
+
+def _miou(field, scene, frames, region=np.s_[:, :, :]):
+    pred = _predict(field, scene, frames)
+    return compute_metrics(scene.labels[frames][region], pred[region], scene.num_classes).miou
+
+
+@pytest.fixture(scope="module")
+def trained(scene):
+    field = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    field.fit(scene, _train_labels(scene), progress=False)
+    return field
+
+
+def test_tiny_preset_beats_chance_on_held_out_frames(scene, trained):
+    untrained = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    before = _miou(untrained, scene, scene.test_ids)
+    after = _miou(trained, scene, scene.test_ids)
+    # 24 classes: chance is ~0.04; the untrained field predicts one class nearly everywhere.
+    print(f"held-out mIoU untrained {before:.3f} trained {after:.3f}")
+    assert before < 0.05
+    assert after > 0.2, after
+
+
+def test_labels_on_the_left_half_spread_to_the_right_half(scene):
+    labels = _train_labels(scene)
+    w = scene.image_size[0]
+    labels[:, :, w // 2 :] = -1
+    right = np.s_[:, :, w // 2 :]
+    train = scene.train_ids
+    untrained = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    before = _miou(untrained, scene, train, right)
+    untrained.fit(scene, labels, progress=False)
+    after = _miou(untrained, scene, train, right)
+    print(f"right-half mIoU untrained {before:.3f} trained on the left half {after:.3f}")
+    assert after > before + 0.1, (before, after)
+
+
+def test_save_load_round_trip_renders_identically(scene, trained, tmp_path):
+    path = tmp_path / "field.ckpt"
+    trained.save(path)
+    loaded = HashGridField.load(path, torch.device("cpu"))
+    assert loaded.config == trained.config
+    f = int(scene.test_ids[0])
+    a, b = trained.render_frame(scene, f), loaded.render_frame(scene, f)
+    for x, y in [(a.logits, b.logits), (a.depth, b.depth), (a.rgb, b.rgb)]:
+        assert torch.equal(x, y)
+
+
+def test_training_is_deterministic_for_a_seed(scene):
+    cfg = replace(HashGridField.preset_configs["tiny"], steps=10)
+    states = []
+    for _ in range(2):
+        field = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=3, config=cfg)
+        field.fit(scene, _train_labels(scene), progress=False)
+        states.append(field.coarse.state_dict())
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+    other = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=4, config=cfg).coarse.state_dict()
+    assert not torch.equal(other["encoding.table"], states[0]["encoding.table"])
+
+
+def test_rendering_weights_sum_to_at_most_one(scene, trained):
+    """Compositing weights of the trained network along dense rays: in [0, 1], summing to <= 1."""
+    f = int(scene.train_ids[0])
+    w, h = scene.image_size
+    o, d = frame_rays(scene.intrinsics[f], scene.poses[f], w, h)
+    o, d = torch.from_numpy(o), torch.from_numpy(d)
+    t = stratified_samples(torch.full((len(o),), scene.near), torch.full((len(o),), scene.far), 128, perturb=False)
+    net = trained.coarse
+    with torch.no_grad():
+        raw, _, _ = net(o[:, None] + t[..., None] * d[:, None], torch.nn.functional.normalize(d, dim=-1))
+        weights = alpha_weights(torch.exp(raw.clamp(max=15.0)), t, d.norm(dim=-1))  # the "exp" activation
+    assert trained.config.density_activation == "exp"
+    assert torch.isfinite(weights).all() and (weights >= 0).all()
+    assert (weights.sum(-1) <= 1 + 1e-5).all()
+    assert weights.sum(-1).mean() > 0.5  # the trained field is mostly opaque where the room is
+
+
+def test_registered_and_presets_sized_as_described():
+    assert get_adapter("hash_grid") is HashGridField
+    assert HashGridField.presets == ("tiny", "fast", "paper")
+    paper = HashGridField.preset_configs["paper"]
+    assert (paper.num_levels, paper.log2_table_size, paper.max_resolution) == (16, 19, 2048)
+    for name in ("smooth", "plain"):
+        assert replace(paper, semantic_input=name).semantic_input == name
+
+
+def test_scene_without_depth_falls_back_to_hierarchical_sampling(scene):
+    no_depth = replace(scene, depths=None)
+    cfg = replace(HashGridField.preset_configs["tiny"], steps=3)
+    field = HashGridField.create(no_depth, "tiny", torch.device("cpu"), seed=0, config=cfg)
+    assert field.grid is None and field.fine is not None
+    assert (field.config.n_coarse, field.config.n_fine) == (cfg.fallback_coarse, cfg.fallback_fine)
+    stats = field.fit(no_depth, _train_labels(scene), progress=False)
+    assert np.isfinite(stats.final_loss)
+    out = field.render_pixels(no_depth, int(scene.test_ids[0]), np.arange(5), np.arange(5))
+    assert out.logits.shape == (5, scene.num_classes) and torch.isfinite(out.depth).all()

@@ -1,0 +1,222 @@
+"""A pure-torch multiresolution hash-grid semantic field (Instant-NGP encoding, no tiny-cuda-nn).
+
+The network (REFERENCE.md "Pure-torch hash grids"): points normalised to the scene box -> hash
+encoding (adapters/hash_encoding.py) -> density MLP (1 hidden layer) giving raw density and
+`geo_features` features -> colour MLP on those features and the spherical harmonics of the view
+direction (Instant-NGP's layout) -> RGB; a semantic MLP -> C logits.
+
+Semantics need a smooth path (REFERENCE.md "Findings measured here", label propagation): with the
+fine levels as input, every unlabelled cell keeps its own collision-noise value and sparse labels do
+not spread (a hash grid + MLP: 41% held-out mIoU at 5% labels against 84% for a Fourier MLP).
+`semantic_input="smooth"` (default) feeds the semantic MLP only the coarse, collision-free levels
+and a low-frequency positional encoding of the point; `"plain"` feeds it the full encoding.
+
+Rendering, sampling, training, checkpoints and presets come from `VolumetricField`; the CPU presets
+sample a few points inside the first occupied band of a sensor-depth occupancy grid
+(`depth_guided`), which is this adapter's empty-space skipping.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from semal_plugin.adapters.hash_encoding import HashEncoding
+from semal_plugin.scene import Scene
+from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+
+
+@dataclass(frozen=True)
+class HashGridConfig(VolumetricConfig):
+    # Encoding (Instant-NGP: 16 levels, 2 features, 2^19 rows per level, resolutions 16..2048).
+    num_levels: int = 16
+    features_per_level: int = 2
+    log2_table_size: int = 19
+    base_resolution: int = 16
+    max_resolution: int = 2048
+    box_margin: float = 0.05  # the scene box grows by this share of its size on every side
+    # MLPs (Instant-NGP: 64 wide, 15 geometry features, SH degree 4 = 16 direction coefficients).
+    width: int = 64
+    geo_features: int = 15
+    colour_layers: int = 2  # hidden layers of the colour MLP
+    sh_degree: int = 4  # 0 = colour without view dependence
+    # Semantic path: "smooth" = coarse levels + low-frequency encoding, "plain" = full encoding.
+    semantic_input: Literal["smooth", "plain"] = "smooth"
+    semantic_levels: int = 4  # coarse levels the smooth path reads
+    semantic_freqs: int = 4  # NeRF positional-encoding frequencies of the smooth path (0 = none)
+    semantic_layers: int = 2  # hidden layers of the semantic MLP
+    # Without sensor depth there is no grid to guide the samples: depth_guided configs fall back to
+    # NeRF's hierarchical sampling with these many coarse and fine samples (and a fine network).
+    fallback_coarse: int = 32
+    fallback_fine: int = 32
+    # Optimisation (Instant-NGP: Adam betas 0.9/0.99, eps 1e-15; the table may get its own lr).
+    table_lr_scale: float = 1.0
+    density_activation: Literal["relu", "softplus", "exp"] = "exp"
+
+
+def spherical_harmonics(d: torch.Tensor, degree: int) -> torch.Tensor:
+    """Real spherical harmonics of unit vectors d [N, 3] up to `degree` bands: [N, degree^2] (1..4).
+
+    The basis (and sign convention) of tiny-cuda-nn's SphericalHarmonics encoding.
+    """
+    x, y, z = d.unbind(-1)
+    out = [torch.full_like(x, 0.28209479177387814)]
+    if degree > 1:
+        out += [-0.48860251190291987 * y, 0.48860251190291987 * z, -0.48860251190291987 * x]
+    if degree > 2:
+        xx, yy, zz = x * x, y * y, z * z
+        out += [
+            1.0925484305920792 * x * y,
+            -1.0925484305920792 * y * z,
+            0.94617469575755997 * zz - 0.31539156525251999,
+            -1.0925484305920792 * x * z,
+            0.54627421529603959 * (xx - yy),
+        ]
+    if degree > 3:
+        out += [
+            0.59004358992664352 * y * (-3.0 * xx + yy),
+            2.8906114426405538 * x * y * z,
+            0.45704579946446572 * y * (1.0 - 5.0 * zz),
+            0.3731763325901154 * z * (5.0 * zz - 3.0),
+            0.45704579946446572 * x * (1.0 - 5.0 * zz),
+            1.4453057213202769 * z * (xx - yy),
+            0.59004358992664352 * x * (-xx + 3.0 * yy),
+        ]
+    return torch.stack(out[: degree * degree], -1)
+
+
+def _mlp(n_in: int, width: int, hidden: int, n_out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(hidden):
+        layers += [nn.Linear(n_in if i == 0 else width, width), nn.ReLU(inplace=True)]
+    layers.append(nn.Linear(width if hidden else n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class HashGridNet(nn.Module):
+    """The point network of the VolumetricField contract: (points [R,S,3], viewdirs [R,3]) ->
+    (raw density [R,S], rgb [R,S,3], logits [R,S,C])."""
+
+    def __init__(self, cfg: HashGridConfig, num_classes: int, bounds: torch.Tensor):
+        super().__init__()
+        self.cfg = cfg
+        lo, hi = bounds[0].float(), bounds[1].float()
+        pad = (hi - lo).clamp(min=1e-3) * cfg.box_margin
+        self.register_buffer("lo", lo - pad)
+        self.register_buffer("inv_size", 1.0 / (hi - lo + 2 * pad).clamp(min=1e-3))
+        self.encoding = HashEncoding(
+            cfg.num_levels, cfg.features_per_level, cfg.log2_table_size, cfg.base_resolution, cfg.max_resolution
+        )
+        enc_dim = self.encoding.output_dim
+        self.density = _mlp(enc_dim, cfg.width, 1, 1 + cfg.geo_features)
+        self.n_sh = cfg.sh_degree**2
+        # First colour layer on cat([geo, sh(dir)]); its direction part is per ray (computed once).
+        self.colour_in = nn.Linear(cfg.geo_features + self.n_sh, cfg.width)
+        self.colour = _mlp(cfg.width, cfg.width, cfg.colour_layers - 1, 3)
+        if cfg.semantic_input == "smooth":
+            self.sem_dims = min(cfg.semantic_levels, cfg.num_levels) * cfg.features_per_level
+            sem_in = self.sem_dims + 3 + 6 * cfg.semantic_freqs
+        else:
+            self.sem_dims = enc_dim
+            sem_in = enc_dim
+        self.semantic = _mlp(sem_in, cfg.width, cfg.semantic_layers, num_classes)
+
+    def unit(self, points: torch.Tensor) -> torch.Tensor:
+        """World points -> the unit cube of the (padded) scene box."""
+        return (points - self.lo) * self.inv_size
+
+    def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
+        r, s, _ = points.shape
+        x = self.unit(points.reshape(-1, 3))
+        enc = self.encoding(x)
+        h = self.density(enc)
+        raw_sigma = h[:, 0].reshape(r, s)
+        wg, wd = self.colour_in.weight.split([self.cfg.geo_features, self.n_sh], 1)
+        hc = F.linear(h[:, 1:], wg).reshape(r, s, -1)
+        if self.n_sh:
+            hc = hc + F.linear(spherical_harmonics(viewdirs, self.cfg.sh_degree), wd, self.colour_in.bias)[:, None, :]
+        else:
+            hc = hc + self.colour_in.bias
+        rgb = torch.sigmoid(self.colour(F.relu(hc)))
+        sem_in = enc[:, : self.sem_dims]
+        if self.cfg.semantic_input == "smooth":
+            sem_in = torch.cat([sem_in, _positional_encoding(x * 2.0 - 1.0, self.cfg.semantic_freqs)], -1)
+        logits = self.semantic(sem_in).reshape(r, s, -1)
+        return raw_sigma, rgb, logits
+
+    def flops_per_sample(self) -> int:
+        lin = [m for m in self.modules() if isinstance(m, nn.Linear) and m is not self.colour_in]
+        return sum(2 * m.in_features * m.out_features for m in lin) + 2 * self.cfg.geo_features * self.cfg.width
+
+    def flops_per_ray(self) -> int:
+        return 2 * self.n_sh * self.cfg.width
+
+
+def _positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
+    """[x, sin(2^k pi x), cos(2^k pi x)]_k for x in [-1, 1]: the lowest band spans the whole box."""
+    if n_freqs == 0:
+        return x
+    xf = x[:, None, :] * (torch.pi * 2.0 ** torch.arange(n_freqs, device=x.device, dtype=x.dtype))[None, :, None]
+    return torch.cat([x, torch.sin(xf).reshape(len(x), -1), torch.cos(xf).reshape(len(x), -1)], -1)
+
+
+# CPU departures shared by the small presets (named VolumetricConfig options, semal_plugin.volumetric).
+_CPU = dict(
+    n_fine=0,
+    sigma_noise_std=0.0,
+    depth_guided=True,
+    depth_weight=0.1,
+    images_per_step=0,
+    labelled_ray_fraction=0.25,
+)
+
+
+class HashGridField(VolumetricField):
+    name = "hash_grid"
+    config_class = HashGridConfig
+    preset_configs = {
+        "tiny": HashGridConfig(
+            steps=150, rays_per_step=512, n_coarse=6, num_levels=8, log2_table_size=12, max_resolution=128,
+            width=32, geo_features=7, colour_layers=1, sh_degree=2, lr=1e-2, lr_decay_steps=150,
+            semantic_weight=0.5, image_width=48, **_CPU,
+        ),
+        "fast": HashGridConfig(
+            steps=1500, rays_per_step=2048, n_coarse=6, num_levels=12, log2_table_size=16, max_resolution=1024,
+            width=64, colour_layers=2, sh_degree=4, lr=1e-2, lr_decay_steps=1500, semantic_weight=0.5,
+            image_width=160, **_CPU,
+        ),
+        # Instant-NGP sizes with NeRF sampling (64 stratified + 128 importance samples): a GPU preset.
+        "paper": HashGridConfig(steps=30_000, rays_per_step=4096, lr=1e-2, lr_decay_steps=30_000, sigma_noise_std=0.0),
+    }
+
+    @classmethod
+    def create(cls, scene: Scene, preset: str, device: torch.device, seed: int, config: HashGridConfig | None = None):
+        cfg = config if config is not None else cls.preset_config(preset)
+        if cfg.depth_guided and scene.depths is None:
+            cfg = replace(
+                cfg, depth_guided=False, depth_weight=0.0, n_coarse=cfg.fallback_coarse, n_fine=cfg.fallback_fine
+            )
+        return super().create(scene, preset, device, seed, config=cfg)
+
+    def build_network(self) -> nn.Module:
+        return HashGridNet(self.config, self.num_classes, self.bounds)
+
+    def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
+        """Adam with Instant-NGP's betas/eps; the tables in their own group (lr_scale), fused where
+        torch supports it (one kernel for the big dense table update)."""
+        tables = [n.encoding.table for n in self.networks.values()]
+        ids = {id(t) for t in tables}
+        rest = [p for p in params if id(p) not in ids]
+        groups = [
+            {"params": tables, "lr_scale": self.config.table_lr_scale},
+            {"params": rest, "lr_scale": 1.0},
+        ]
+        kw = dict(lr=self.config.lr, betas=(0.9, 0.99), eps=1e-15)
+        try:
+            return torch.optim.Adam(groups, fused=True, **kw)
+        except (RuntimeError, TypeError):  # no fused kernel for this device / torch
+            return torch.optim.Adam(groups, foreach=True, **kw)
