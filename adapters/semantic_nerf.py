@@ -42,7 +42,7 @@ def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
     freqs = 2.0 ** torch.arange(n_freqs, device=x.device, dtype=x.dtype)
     xf = x[:, None, :] * freqs[None, :, None]  # [M, L, 3]
     sc = torch.stack([torch.sin(xf), torch.cos(xf)], 2)  # [M, L, 2, 3]: NeRF's sin, cos order per band
-    return torch.cat([x, sc.reshape(len(x), -1)], -1)
+    return torch.cat([x, sc.flatten(1)], -1)
 
 
 class SemanticNeRFNet(nn.Module):
@@ -95,14 +95,24 @@ class SemanticNeRFNet(nn.Module):
         return 2 * self.in_dir * self.cfg.rgb_width
 
 
-# CPU departures shared by the small presets (see the module docstring); measured in bench_fields.
+# CPU departures shared by the small presets (see the module docstring), measured on the built-in
+# room (bench_fields and the numbers in the adapter's report): samples only in the first two
+# occupied runs of an undilated 128^3 sensor-depth grid, one network, softplus density without
+# noise, an L1 depth loss, rays from every training image with half of each batch drawn
+# class-uniformly from the labelled pixels (rare classes otherwise starve under fixed-step
+# training, REFERENCE.md), and a 20x higher learning rate decayed 10x over the (short) run.
 _CPU = dict(
     n_fine=0,
     sigma_noise_std=0.0,
+    density_activation="softplus",  # ReLU density can start (seed-dependent) and stay dead without noise
     depth_guided=True,
+    grid_dilation=0,
+    grid_runs=2,
     depth_weight=0.1,
     images_per_step=0,
-    labelled_ray_fraction=0.25,
+    labelled_ray_fraction=0.5,
+    class_balanced=True,
+    lr=1e-2,
     skips=(),
 )
 
@@ -111,13 +121,17 @@ class SemanticNeRF(VolumetricField):
     name = "semantic_nerf"
     config_class = SemanticNeRFConfig
     preset_configs = {
+        # A test-sized field: seconds on one core at 48x36; a coarser, dilated grid because so few
+        # depth pixels leave holes in a fine one.
         "tiny": SemanticNeRFConfig(
-            steps=200, n_coarse=8, depth=2, width=32, rgb_width=16, semantic_width=32, lr=2e-3, lr_decay_steps=200,
-            image_width=48, **_CPU,
+            **_CPU | dict(grid_resolution=64, grid_dilation=1),
+            steps=200, rays_per_step=512, n_coarse=6, depth=3, width=48, rgb_width=16, semantic_width=32,
+            lr_decay_steps=200, image_width=48,
         ),
+        # The product's default job: ~30 training frames at 160x120, well under a minute a round.
         "fast": SemanticNeRFConfig(
-            steps=1500, n_coarse=12, depth=4, width=128, rgb_width=64, semantic_width=64, lr=1e-3, lr_decay_steps=1500,
-            image_width=160, **_CPU,
+            **_CPU, steps=1500, n_coarse=8, depth=4, width=64, rgb_width=32, semantic_width=32,
+            lr_decay_steps=1500, image_width=160,
         ),
         "paper": SemanticNeRFConfig(),
     }

@@ -108,8 +108,8 @@ class OccupancyGrid:
     """A boolean voxel grid of where surfaces are, for depth-guided sampling.
 
     Built once from back-projected sensor depth (`from_points`) and dilated, so every observed
-    surface sits inside an occupied shell a few voxels thick. `first_band` finds, for each ray, the
-    t-interval of the first occupied run it meets; adapters place their samples there instead of
+    surface sits inside an occupied shell a few voxels thick. `bands` finds, for each ray, the
+    t-intervals of the first occupied runs it meets; adapters place their samples there instead of
     spreading them over near..far. Empty space is skipped with a Chebyshev distance field (voxels
     to the nearest occupied one, from repeated 3x3x3 max-pooling, capped at `MAX_SKIP`): a step of
     `distance - 1` voxels cannot enter an occupied voxel, so rays reach surfaces in a few steps.
@@ -182,22 +182,25 @@ class OccupancyGrid:
         dims = torch.tensor(self.occupied.shape, device=self.lo.device, dtype=self.lo.dtype)
         return torch.stack([self.lo, self.lo + dims * self.voxel])
 
-    def first_band(
+    def bands(
         self,
         origins: torch.Tensor,
         dirs: torch.Tensor,
         near: float,
         far: float,
+        runs: int = 1,
         step: float = 0.5,
         max_band: int = 16,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(t0, t1, hit), each [R]: the first occupied run along each ray, within [near, far].
+        """(t0, t1, hits): the first `runs` occupied runs along each ray, t0/t1 [R, runs], hits [R].
 
         Near surfaces the grid is probed every `step` voxels (metric length), so an occupied shell
         at least two probes thick along the ray is never skipped (a dilation of one voxel makes
-        every shell three voxels thick). The run ends at the first empty probe, at most `max_band`
-        probes past the hit (grazing rays). t0 starts one probe before the hit. Where a ray meets
-        nothing, hit is False and (t0, t1) = (near, far).
+        every shell three voxels thick). A run ends at the first empty probe, at most `max_band`
+        probes past its entry (grazing rays), and starts one probe before the entry. Runs a ray
+        does not reach are empty intervals at the end of its last run. Where a ray meets nothing,
+        hits is 0 and its first interval is the whole (near, far). Later runs catch rays that only
+        graze an object's (dilated) silhouette before meeting the surface behind it.
         """
         dims = self.occupied.shape
         a = (origins - self.lo) / self.voxel  # ray origin and direction in voxel units
@@ -216,31 +219,60 @@ class OccupancyGrid:
             p = torch.addcmul(aa, t[:, None], bb).long()
             return (torch.minimum(p.clamp_(min=0), hi_idx) * strides).sum(-1)
 
-        # Skip empty space: advance by the distance to the nearest occupied voxel, minus one voxel.
-        # The state of the rays still marching is kept compacted, so each pass costs what is left.
-        t = t_in.clone()
-        hit = torch.zeros_like(t_in, dtype=torch.bool)
+        t0 = torch.empty(len(a), runs, device=a.device, dtype=a.dtype)
+        t1 = torch.empty_like(t0)
+        hits = torch.zeros(len(a), device=a.device, dtype=torch.long)
+        start = t_in.clone()
         ids = torch.nonzero(t_in < t_out).squeeze(1)
-        A, B, T, V, TO = a[ids], b[ids], t_in[ids], dt[ids] / step, t_out[ids]  # V: t per voxel
-        while len(ids):
-            d = self.distance[cells(A, B, T)]
-            now = d == 0
-            hit_ids = ids[now]
-            hit[hit_ids] = True
-            t[hit_ids] = T[now]
-            T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * V
-            keep = torch.nonzero(~now & (T < TO)).squeeze(1)
-            ids, A, B, T, V, TO = ids[keep], A[keep], B[keep], T[keep], V[keep], TO[keep]
-        # End of the first run: the first empty probe after the hit, at most max_band probes on.
-        rays = torch.nonzero(hit).squeeze(1)
-        k = torch.arange(1, max_band + 1, device=a.device, dtype=a.dtype)
-        tk = t[rays, None] + k * dt[rays, None]  # [H, K]
-        rep = rays.repeat_interleave(max_band)
-        occ = self.distance[cells(a[rep], b[rep], tk.flatten())].reshape(-1, max_band) == 0
-        occ &= tk < t_out[rays, None]
-        n_run = torch.cumprod(occ.to(torch.uint8), -1).sum(-1)  # occupied probes right after the hit
-        t0 = torch.full_like(t_in, near)
-        t1 = torch.full_like(t_in, far)
-        t0[rays] = (t[rays] - dt[rays]).clamp(min=near)
-        t1[rays] = torch.minimum(t[rays] + (n_run.to(a.dtype) + 1) * dt[rays], t_out[rays])
-        return t0, t1, hit
+        for r in range(runs):
+            # Skip empty space: advance by the distance to the nearest occupied voxel minus one
+            # voxel. The rays still marching are kept compacted, so each pass costs what is left.
+            t = start.clone()
+            hit = torch.zeros_like(t_in, dtype=torch.bool)
+            A, B, T, V, TO = a[ids], b[ids], start[ids], dt[ids] / step, t_out[ids]  # V: t per voxel
+            while len(ids):
+                d = self.distance[cells(A, B, T)]
+                now = d == 0
+                hit_ids = ids[now]
+                hit[hit_ids] = True
+                t[hit_ids] = T[now]
+                T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * V
+                keep = torch.nonzero(~now & (T < TO)).squeeze(1)
+                ids, A, B, T, V, TO = ids[keep], A[keep], B[keep], T[keep], V[keep], TO[keep]
+            # End of the run: the first empty probe after the entry, at most max_band probes on.
+            rays = torch.nonzero(hit).squeeze(1)
+            k = torch.arange(1, max_band + 1, device=a.device, dtype=a.dtype)
+            tk = t[rays, None] + k * dt[rays, None]  # [H, K]
+            rep = rays.repeat_interleave(max_band)
+            occ = self.distance[cells(a[rep], b[rep], tk.flatten())].reshape(-1, max_band) == 0
+            occ &= tk < t_out[rays, None]
+            n_run = torch.cumprod(occ.to(torch.uint8), -1).sum(-1)  # occupied probes after the entry
+            end = torch.minimum(t[rays] + (n_run.to(a.dtype) + 1) * dt[rays], t_out[rays])
+            t0[:, r] = start  # no run: an empty interval where the last one ended
+            t1[:, r] = start
+            t0[rays, r] = torch.maximum(t[rays] - dt[rays], start[rays])
+            t1[rays, r] = end
+            hits += hit
+            start = t1[:, r].clone()
+            ids = rays[end < t_out[rays]]
+        miss = hits == 0
+        t0[miss, 0] = near
+        t1[miss, 0] = far
+        t0[miss, 1:] = far
+        t1[miss, 1:] = far
+        return t0, t1, hits
+
+
+def stratified_in_intervals(
+    t0: torch.Tensor, t1: torch.Tensor, n_samples: int, *, perturb: bool, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Stratified samples [R, n] over the union of sorted, disjoint intervals [t0, t1] ([R, K]).
+
+    The union is laid end to end, sampled like `stratified_samples` over its total length, and
+    mapped back, so each interval gets samples in proportion to its length (empty ones none).
+    """
+    lens = (t1 - t0).clamp(min=0)
+    cum = torch.cumsum(lens, -1)
+    u = stratified_samples(torch.zeros_like(cum[:, 0]), cum[:, -1], n_samples, perturb=perturb, generator=generator)
+    k = torch.searchsorted(cum.contiguous(), u.contiguous(), right=True).clamp(max=lens.shape[1] - 1)
+    return t0.gather(-1, k) + (u - (cum - lens).gather(-1, k))

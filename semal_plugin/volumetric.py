@@ -57,7 +57,15 @@ from torch import nn
 from .errors import InputError
 from .field import FieldModel, RenderOutput, TrainStats
 from .rays import pixel_rays
-from .rendering import OccupancyGrid, alpha_weights, composite, render_depth, sample_pdf, stratified_samples
+from .rendering import (
+    OccupancyGrid,
+    alpha_weights,
+    composite,
+    render_depth,
+    sample_pdf,
+    stratified_in_intervals,
+    stratified_samples,
+)
 from .scene import Scene
 
 CHECKPOINT_FORMAT = "semal_plugin.volumetric/1"
@@ -84,12 +92,13 @@ class VolumetricConfig:
     depth_guided: bool = False  # sample only the first occupied band of a sensor-depth grid
     grid_resolution: int = 128  # voxels along the longest scene extent
     grid_dilation: int = 1  # voxels of dilation around observed surface points
+    grid_runs: int = 2  # occupied runs per ray that share the samples (2: rays grazing a silhouette)
     depth_weight: float = 0.0  # weight of the L1 loss between rendered and sensor depth (metres)
     labelled_ray_fraction: float = 0.0  # share of every batch drawn from labelled pixels
     class_balanced: bool = False  # draw those labelled rays class-uniformly (rare classes)
     # Engineering.
     image_width: int = 320  # working width the preset is meant for (the controller may resize to it)
-    chunk: int = 8192  # rays per rendering chunk
+    chunk_samples: int = 1 << 18  # point-network evaluations per rendering chunk (bounds memory)
     compile: bool = False  # torch.compile the point network (silent fallback to eager)
 
 
@@ -134,7 +143,7 @@ def linear_flops(module: nn.Module) -> int:
     return sum(2 * m.in_features * m.out_features for m in module.modules() if isinstance(m, nn.Linear))
 
 
-def _activate(raw: torch.Tensor, kind: str) -> torch.Tensor:
+def activate_density(raw: torch.Tensor, kind: str) -> torch.Tensor:
     if kind == "relu":
         return F.relu(raw)
     if kind == "softplus":
@@ -155,7 +164,7 @@ class _Batch:
 class _TrainingData:
     """The training frames on the device, and the ray samplers over them."""
 
-    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None):
+    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None, runs: int):
         ids = scene.train_ids
         n, h, w = labels.shape
         if n != len(ids) or (w, h) != scene.image_size:
@@ -184,7 +193,7 @@ class _TrainingData:
             t0, t1 = [], []
             for i in range(0, len(all_px), 1 << 16):
                 o, d = self.rays(all_px[i : i + (1 << 16)])
-                a, b, _ = grid.first_band(o, d, scene.near, scene.far)
+                a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
                 t0.append(a)
                 t1.append(b)
             self.band = torch.cat(t0), torch.cat(t1)
@@ -350,23 +359,22 @@ class VolumetricField(FieldModel):
             raw, rgb, logits = net(pts, viewdirs)
         if train and self.config.sigma_noise_std > 0:
             raw = raw + torch.randn(raw.shape, generator=self._gen, device=raw.device) * self.config.sigma_noise_std
-        w = alpha_weights(_activate(raw, self.config.density_activation), t, norms)
+        w = alpha_weights(activate_density(raw, self.config.density_activation), t, norms)
         return {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
 
     def _passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool, band=None) -> list[dict]:
         """Coarse pass and, with n_fine > 0, the fine pass over coarse + importance samples (NeRF).
-        band: precomputed (t0, t1) of the occupancy grid for these rays (training pixels)."""
+        band: precomputed (t0, t1) [R, runs] of the occupancy grid for these rays (training pixels)."""
         cfg = self.config
         norms = dirs.norm(dim=-1)
         viewdirs = dirs / norms[:, None]
-        if band is not None:
-            t0, t1 = band
-        elif self.grid is not None:
-            t0, t1, _ = self.grid.first_band(origins, dirs, self.near, self.far)
+        if self.grid is not None:
+            t0, t1 = band if band is not None else self.grid.bands(origins, dirs, self.near, self.far, cfg.grid_runs)[:2]
+            t = stratified_in_intervals(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
         else:
             t0 = torch.full_like(norms, self.near)
             t1 = torch.full_like(norms, self.far)
-        t = stratified_samples(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
+            t = stratified_samples(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
         out = [self._eval(self.coarse, t, origins, dirs, viewdirs, norms, train)]
         if self.fine is not None:
             w = out[0]["weights"].detach()
@@ -378,10 +386,11 @@ class VolumetricField(FieldModel):
 
     def render_rays(self, origins: torch.Tensor, directions: torch.Tensor) -> RenderOutput:
         parts: dict[str, list[torch.Tensor]] = {"rgb": [], "logits": [], "depth": []}
+        chunk = max(1, self.config.chunk_samples // self.samples_per_ray)
         with torch.inference_mode():
-            for i in range(0, len(origins), self.config.chunk):
-                o = origins[i : i + self.config.chunk].to(self._device, torch.float32)
-                d = directions[i : i + self.config.chunk].to(self._device, torch.float32)
+            for i in range(0, len(origins), chunk):
+                o = origins[i : i + chunk].to(self._device, torch.float32)
+                d = directions[i : i + chunk].to(self._device, torch.float32)
                 last = self._passes(o, d, train=False)[-1]
                 for k in parts:
                     parts[k].append(last[k])
@@ -419,7 +428,11 @@ class VolumetricField(FieldModel):
     def prepare_training(self, scene: Scene, labels: np.ndarray) -> _TrainingData:
         """The training frames on the device (and their grid bands): fit's setup, split out so that
         bench_fields can time the steps alone."""
-        return _TrainingData(scene, np.asarray(labels), self._device, self.grid)
+        return _TrainingData(scene, np.asarray(labels), self._device, self.grid, self.config.grid_runs)
+
+    def lr_at(self, step: int) -> float:
+        """Semantic-NeRF's schedule: lr * decay_rate ** (step / decay_steps)."""
+        return self.config.lr * self.config.lr_decay_rate ** (step / self.config.lr_decay_steps)
 
     def train_steps(self, data: _TrainingData, steps: int, progress: bool = False) -> TrainStats:
         """`steps` optimisation steps; TrainStats.rays_per_s counts these steps only."""
@@ -435,7 +448,7 @@ class VolumetricField(FieldModel):
         task = bar.add_task(f"training {self.name}", total=steps, loss=float("nan"), rays=0.0) if bar else None
         try:
             for i in range(steps):
-                lr = cfg.lr * cfg.lr_decay_rate ** (self.step / cfg.lr_decay_steps)
+                lr = self.lr_at(self.step)
                 for g in opt.param_groups:
                     g["lr"] = lr * g.get("lr_scale", 1.0)
                 batch = data.sample(cfg, self._gen)
@@ -551,7 +564,7 @@ class _PointExport(nn.Module):
 
     def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
         raw, rgb, logits = self.net(points[:, None, :], viewdirs)
-        return _activate(raw[:, 0], self.activation), rgb[:, 0], logits[:, 0]
+        return activate_density(raw[:, 0], self.activation), rgb[:, 0], logits[:, 0]
 
 
 def _progress(enabled: bool):

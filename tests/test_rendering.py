@@ -10,6 +10,7 @@ from semal_plugin.rendering import (
     composite,
     render_depth,
     sample_pdf,
+    stratified_in_intervals,
     stratified_samples,
 )
 
@@ -111,23 +112,41 @@ def _wall_points(z, n=60):
     return np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], -1)
 
 
-def test_occupancy_grid_band_finds_the_first_surface(tmp_path):
+def test_occupancy_grid_bands_find_the_surfaces_in_order(tmp_path):
     # Two walls, at z = 2 and z = 3.5, seen from the origin looking along +z.
     pts = np.concatenate([_wall_points(2.0), _wall_points(3.5)])
     grid = OccupancyGrid.from_points(pts, resolution=64, dilation=1)
     g = torch.Generator().manual_seed(0)
-    dirs = torch.cat([(torch.rand(100, 2, generator=g) - 0.5) * 0.6, torch.ones(100, 1)], -1)  # unit camera-z
+    dirs = torch.cat([(torch.rand(100, 2, generator=g) - 0.5) * 0.5, torch.ones(100, 1)], -1)  # unit camera-z
     origins = torch.zeros(100, 3)
-    t0, t1, hit = grid.first_band(origins, dirs, near=0.1, far=10.0)
-    assert hit.all()
-    # The band holds the first wall's depth (t is z-depth) and stays a few voxels thick.
-    assert ((t0 <= 2.0) & (t1 >= 2.0)).all()
-    assert (t1 - t0 < 6 * grid.voxel).all()
-    # A ray pointing away from everything misses: hit False, the full near..far span.
-    t0, t1, hit = grid.first_band(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, -1.0]]), 0.1, 10.0)
-    assert not hit.any() and t0.item() == pytest.approx(0.1) and t1.item() == pytest.approx(10.0)
+    t0, t1, hits = grid.bands(origins, dirs, near=0.1, far=10.0, runs=2)
+    assert (hits == 2).all()
+    # Each band holds its wall's depth (t is z-depth) and stays a few voxels thick.
+    assert ((t0[:, 0] <= 2.0) & (t1[:, 0] >= 2.0)).all()
+    assert ((t0[:, 1] <= 3.5) & (t1[:, 1] >= 3.5)).all()
+    assert (t1 - t0 < 6 * grid.voxel).all() and (t1[:, 0] <= t0[:, 1]).all()
+    # One run only: the first wall; a third run that does not exist is empty at the second's end.
+    s0, s1, h1 = grid.bands(origins, dirs, 0.1, 10.0, runs=1)
+    assert torch.equal(s0[:, 0], t0[:, 0]) and torch.equal(s1[:, 0], t1[:, 0]) and (h1 == 1).all()
+    u0, u1, h3 = grid.bands(origins, dirs, 0.1, 10.0, runs=3)
+    assert (h3 == 2).all() and torch.equal(u0[:, 2], u1[:, 2]) and torch.equal(u0[:, 2], t1[:, 1])
+    # A ray pointing away from everything misses: no hit, the full near..far span.
+    t0, t1, hits = grid.bands(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, -1.0]]), 0.1, 10.0, runs=2)
+    assert hits.item() == 0 and t0[0, 0].item() == pytest.approx(0.1) and t1[0, 0].item() == pytest.approx(10.0)
+    assert t0[0, 1].item() == t1[0, 1].item()
     # Checkpoint state round trip gives the same grid.
     path = tmp_path / "grid.pt"
     torch.save(grid.state(), path)
     back = OccupancyGrid.from_state(torch.load(path, weights_only=True), "cpu")
     assert torch.equal(back.occupied, grid.occupied) and torch.equal(back.lo, grid.lo) and back.voxel == grid.voxel
+
+
+def test_stratified_in_intervals_fills_each_interval_by_length():
+    t0 = torch.tensor([[1.0, 3.0, 5.0], [2.0, 4.0, 4.0]])
+    t1 = torch.tensor([[2.0, 5.0, 5.0], [4.0, 4.0, 4.0]])  # lengths 1, 2, 0 and 2, 0, 0
+    t = stratified_in_intervals(t0, t1, 300, perturb=True, generator=torch.Generator().manual_seed(0))
+    inside = ((t[..., None] >= t0[:, None, :]) & (t[..., None] <= t1[:, None, :])).any(-1)
+    assert inside.all() and (t[:, 1:] >= t[:, :-1]).all()
+    first = ((t[0] >= 1) & (t[0] <= 2)).float().mean().item()
+    assert abs(first - 1 / 3) < 0.02
+    assert torch.allclose(stratified_in_intervals(t0[1:, :1], t1[1:, :1], 5, perturb=False), torch.linspace(2, 4, 5)[None])

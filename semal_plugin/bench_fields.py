@@ -1,0 +1,160 @@
+"""Speed of fields: training and rendering rays/s, samples per ray, peak memory, FLOP rate.
+
+`semal-plugin bench train|render --model M --preset P --json` calls these (../shared/DESIGN.md:
+speed is measured here, never by a timed unit test). The scene defaults to the built-in synthetic
+room resized to the preset's working width (VolumetricConfig.image_width).
+
+The FLOP rate counts the point networks' linear layers (2*in*out per layer and sample, forward;
+training = 3x forward, since backward is ~2x forward) and compares it with a large fp32 matmul
+timed in the same run, so the efficiency reads against what this machine can do.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+import torch
+
+from .field import get_adapter, resolve_device
+from .rays import frame_rays
+from .scene import Scene
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _memory(device: torch.device) -> dict:
+    out = {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}  # Linux: KiB
+    if device.type == "cuda":
+        out["cuda_peak_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+    return out
+
+
+def default_scene(cls, preset: str) -> Scene:
+    """The built-in synthetic room at the preset's working width (4:3)."""
+    from .datasets.synthetic import synthetic_scene
+
+    scene = synthetic_scene(seed=0)
+    width = getattr(cls.preset_config(preset), "image_width", None) if hasattr(cls, "preset_config") else None
+    if width:
+        w, h = scene.image_size
+        scene = scene.resized(int(width), max(1, round(width * h / w)))
+    return scene
+
+
+def matmul_gflops(device: torch.device, n: int = 4096, repeats: int = 5) -> float:
+    """fp32 rate of an n x n @ n x n matmul on this device (the FLOP-efficiency yardstick)."""
+    g = torch.Generator(device=device).manual_seed(0)
+    a = torch.randn(n, n, device=device, generator=g)
+    b = torch.randn(n, n, device=device, generator=g)
+    a @ b
+    _sync(device)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    _sync(device)
+    return 2.0 * n**3 * repeats / (time.perf_counter() - t) / 1e9
+
+
+def _setup(model: str, preset: str, device: str, scene: Scene | None, threads: int | None):
+    if threads:
+        torch.set_num_threads(threads)
+    dev = resolve_device(device)
+    cls = get_adapter(model)
+    scene = scene if scene is not None else default_scene(cls, preset)
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    return cls, dev, scene
+
+
+def bench_train(
+    model: str,
+    preset: str,
+    steps: int = 30,
+    device: str = "auto",
+    scene: Scene | None = None,
+    threads: int | None = None,
+    matmul: bool | None = None,
+) -> dict:
+    """Training speed over `steps` steps (forward, backward, optimiser step) after a short warm-up,
+    with full labels. matmul: also time the yardstick matmul and report "flop_efficiency"
+    (default: for the paper preset only, whose MLP is the compute-bound case)."""
+    cls, dev, scene = _setup(model, preset, device, scene, threads)
+    field = cls.create(scene, preset, dev, seed=0)
+    t = time.perf_counter()
+    data = field.prepare_training(scene, scene.labels[scene.train_ids])
+    setup_s = time.perf_counter() - t
+    field.train_steps(data, max(1, steps // 10))  # warm-up: allocator, caches, compilation
+    _sync(dev)
+    stats = field.train_steps(data, steps)
+    _sync(dev)
+    out = {
+        "model": model,
+        "preset": preset,
+        "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "image_size": list(scene.image_size),
+        "steps": steps,
+        "seconds": stats.seconds,
+        "setup_seconds": setup_s,
+        "rays_per_step": stats.rays_per_s * stats.seconds / max(steps, 1),
+        "rays_per_s": stats.rays_per_s,
+        "samples_per_ray": stats.samples_per_ray,
+        "final_loss": stats.final_loss,
+    }
+    if hasattr(field, "forward_flops_per_ray"):
+        flops = 3.0 * field.forward_flops_per_ray() * stats.rays_per_s  # FLOP/s of training
+        out["gflops"] = flops / 1e9
+        if matmul if matmul is not None else preset == "paper":
+            out["matmul_gflops"] = matmul_gflops(dev)
+            out["flop_efficiency"] = out["gflops"] / out["matmul_gflops"]
+    out.update(_memory(dev))
+    return out
+
+
+def bench_render(
+    model: str,
+    preset: str,
+    rays: int = 65536,
+    device: str = "auto",
+    scene: Scene | None = None,
+    threads: int | None = None,
+) -> dict:
+    """Rendering speed of `rays` rays of the test frames (logits, depth, rgb) by an untrained field;
+    sampling cost does not depend on the weights (the occupancy grid comes from sensor depth)."""
+    cls, dev, scene = _setup(model, preset, device, scene, threads)
+    field = cls.create(scene, preset, dev, seed=0)
+    w, h = scene.image_size
+    os_, ds_, n = [], [], 0
+    frames = scene.test_ids if len(scene.test_ids) else scene.train_ids
+    while n < rays:
+        f = frames[len(os_) % len(frames)]
+        o, d = frame_rays(scene.intrinsics[f], scene.poses[f], w, h)
+        os_.append(o)
+        ds_.append(d)
+        n += len(o)
+    origins = torch.from_numpy(np.concatenate(os_)[:rays]).to(dev)
+    dirs = torch.from_numpy(np.concatenate(ds_)[:rays]).to(dev)
+    field.render_rays(origins[:1024], dirs[:1024])  # warm-up
+    _sync(dev)
+    t = time.perf_counter()
+    field.render_rays(origins, dirs)
+    _sync(dev)
+    seconds = time.perf_counter() - t
+    out = {
+        "model": model,
+        "preset": preset,
+        "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "image_size": list(scene.image_size),
+        "rays": rays,
+        "seconds": seconds,
+        "rays_per_s": rays / seconds,
+        "samples_per_ray": float(getattr(field, "samples_per_ray", float("nan"))),
+    }
+    out.update(_memory(dev))
+    return out

@@ -1,0 +1,203 @@
+"""The Semantic-NeRF adapter: faithful architecture, training under full and partial labels,
+checkpoints, determinism and ONNX export (adapters/semantic_nerf.py, semal_plugin/volumetric.py)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from semal_plugin.adapters.semantic_nerf import SemanticNeRF, SemanticNeRFNet, positional_encoding
+from semal_plugin.datasets.synthetic import synthetic_scene
+from semal_plugin.field import get_adapter
+from semal_plugin.metrics import compute_metrics
+from semal_plugin.volumetric import activate_density
+
+CPU = torch.device("cpu")
+PAPER = SemanticNeRF.preset_configs["paper"]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    # The test machine's 2 cores are shared: two OpenMP threads on a busy box run ~10x slower than one.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return synthetic_scene(seed=0, width=48, height=36, num_frames=30, cache_dir=tmp_path_factory.mktemp("synthetic"))
+
+
+@pytest.fixture(scope="module")
+def trained(scene):
+    field = SemanticNeRF.create(scene, "tiny", CPU, seed=0)
+    stats = field.fit(scene, scene.labels[scene.train_ids], progress=False)
+    return field, stats
+
+
+def _predict(field, scene, frames):
+    return np.stack([field.render_frame(scene, int(f)).logits.argmax(-1).reshape(scene.labels.shape[1:]).numpy() for f in frames])
+
+
+def test_registered_under_its_name():
+    assert get_adapter("semantic_nerf") is SemanticNeRF
+    assert SemanticNeRF.presets == ("tiny", "fast", "paper")
+
+
+def test_paper_preset_is_the_reference_configuration():
+    c = PAPER
+    assert (c.pos_freqs, c.dir_freqs, c.scene_scale) == (10, 4, 10.0)
+    assert (c.depth, c.width, c.skips, c.rgb_width, c.semantic_width) == (8, 256, (4,), 128, 128)
+    assert (c.n_coarse, c.n_fine, c.sigma_noise_std, c.density_activation) == (64, 128, 1.0, "relu")
+    assert (c.rays_per_step, c.images_per_step, c.steps, c.image_width) == (1024, 1, 100_000, 320)
+    assert (c.lr, c.semantic_weight) == (5e-4, 0.04)
+    # No CPU departure is switched on.
+    assert not c.depth_guided and c.depth_weight == 0 and c.labelled_ray_fraction == 0 and not c.class_balanced
+
+
+def test_paper_network_parameter_count_and_shapes():
+    C = 7
+    net = SemanticNeRFNet(PAPER, C)
+    assert (net.in_pts, net.in_dir) == (63, 27)
+    # Hand count: trunk 63->256, 3 x 256->256, 256->256 (layer 4), then (256+63)->256 after the
+    # skip, 2 x 256->256; heads: density 256->1, feature 256->256, (256+27)->128, 128->3,
+    # semantic 256->128, 128->C (weights + biases).
+    trunk = (63 * 256 + 256) + 4 * (256 * 256 + 256) + (319 * 256 + 256) + 2 * (256 * 256 + 256)
+    heads = (256 + 1) + (256 * 256 + 256) + (283 * 128 + 128) + (128 * 3 + 3) + (256 * 128 + 128) + (128 * C + C)
+    assert sum(p.numel() for p in net.parameters()) == trunk + heads == 628_740 + 129 * C
+    assert [m.in_features for m in net.pts_linears] == [63, 256, 256, 256, 256, 319, 256, 256]
+    r, s = 5, 3
+    sigma, rgb, logits = net(torch.randn(r, s, 3), nn.functional.normalize(torch.randn(r, 3), dim=-1))
+    assert sigma.shape == (r, s) and rgb.shape == (r, s, 3) and logits.shape == (r, s, C)
+    assert ((rgb >= 0) & (rgb <= 1)).all()
+
+
+def test_paper_field_has_separate_coarse_and_fine_networks_and_the_lr_schedule(scene):
+    field = SemanticNeRF.create(scene, "paper", CPU, seed=0)
+    assert field.fine is not None and field.grid is None
+    assert not any(p is q for p in field.coarse.parameters() for q in field.fine.parameters())
+    assert [p.shape for p in field.coarse.parameters()] == [p.shape for p in field.fine.parameters()]
+    assert field.samples_per_ray == 64 + (64 + 128)
+    assert field.lr_at(0) == pytest.approx(5e-4)
+    assert field.lr_at(250_000) == pytest.approx(5e-5)
+    assert field.lr_at(100_000) == pytest.approx(5e-4 * 0.1**0.4)
+
+
+def test_positional_encoding_matches_nerf_embedder():
+    x = torch.randn(11, 3)
+    ref = [x]
+    for k in range(10):  # NeRF: identity, then sin and cos of each frequency band 2^k in turn
+        ref += [torch.sin(x * 2.0**k), torch.cos(x * 2.0**k)]
+    assert torch.allclose(positional_encoding(x, 10), torch.cat(ref, -1))
+
+
+def test_per_ray_view_branch_equals_the_concatenated_reference():
+    """The view branch is computed once per ray; it must equal NeRF's cat([feature, enc(dir)])."""
+    torch.manual_seed(0)
+    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16)
+    net = SemanticNeRFNet(cfg, 4)
+    pts = torch.randn(6, 4, 3)
+    dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
+    _, rgb, _ = net(pts, dirs)
+    x = positional_encoding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
+    h = x
+    for i, layer in enumerate(net.pts_linears):
+        h = torch.relu(layer(h))
+        if i in cfg.skips:
+            h = torch.cat([x, h], -1)
+    d = positional_encoding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
+    hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
+    assert torch.allclose(rgb.reshape(-1, 3), torch.sigmoid(net.rgb_linear(hv)), atol=1e-6)
+
+
+def test_paper_path_trains_and_renders_with_importance_sampling(scene):
+    cfg = replace(PAPER, steps=3, rays_per_step=64, width=32, rgb_width=16, semantic_width=16, n_coarse=16, n_fine=16)
+    field = SemanticNeRF.create(scene, "paper", CPU, seed=0, config=cfg)
+    stats = field.fit(scene, scene.labels[scene.train_ids], progress=False)
+    assert stats.steps == 3 and np.isfinite(stats.final_loss) and stats.samples_per_ray == 16 + 32
+    out = field.render_pixels(scene, 0, np.array([0, 10, 47]), np.array([0, 20, 35]))
+    assert out.logits.shape == (3, scene.num_classes) and out.depth.shape == (3,) and out.rgb.shape == (3, 3)
+    assert torch.isfinite(out.depth).all() and (out.depth >= 0).all()
+
+
+def test_tiny_preset_learns_held_out_semantics(scene, trained):
+    field, stats = trained
+    assert stats.steps == SemanticNeRF.preset_configs["tiny"].steps and np.isfinite(stats.final_loss)
+    test = scene.test_ids
+    gt = scene.labels[test]
+    untrained = SemanticNeRF.create(scene, "tiny", CPU, seed=0)
+    m0 = compute_metrics(gt, _predict(untrained, scene, test), scene.num_classes)
+    m = compute_metrics(gt, _predict(field, scene, test), scene.num_classes)
+    # Chance is a few percent mIoU with 25 classes; the big classes alone make it clearly better.
+    assert m.miou > 0.3 and m.accuracy > 0.8
+    assert m.miou > m0.miou + 0.2
+    # Rendered depth is z-depth: close to the sensor's on held-out views.
+    d = field.render_frame(scene, int(test[0])).depth.reshape(scene.labels.shape[1:]).numpy()
+    assert np.median(np.abs(d - scene.depths[test[0]])) < 0.15
+
+
+def test_labels_on_the_left_half_carry_over_to_the_right_half(scene):
+    labels = scene.labels[scene.train_ids].copy()
+    w = labels.shape[2]
+    labels[:, :, w // 2 :] = -1
+    field = SemanticNeRF.create(scene, "tiny", CPU, seed=1)
+    untrained = SemanticNeRF.create(scene, "tiny", CPU, seed=1)
+    field.fit(scene, labels, progress=False)
+    gt = scene.labels[scene.train_ids][:, :, w // 2 :]
+    acc0 = compute_metrics(gt, _predict(untrained, scene, scene.train_ids)[:, :, w // 2 :], scene.num_classes).accuracy
+    acc = compute_metrics(gt, _predict(field, scene, scene.train_ids)[:, :, w // 2 :], scene.num_classes).accuracy
+    assert acc > acc0 + 0.3 and acc > 0.6
+
+
+def test_save_load_renders_identically(scene, trained, tmp_path):
+    field, _ = trained
+    path = tmp_path / "field.ckpt"
+    field.save(path)
+    back = SemanticNeRF.load(path, CPU)
+    assert back.device == CPU and back.step == field.step
+    a, b = field.render_frame(scene, int(scene.test_ids[1])), back.render_frame(scene, int(scene.test_ids[1]))
+    assert torch.equal(a.logits, b.logits) and torch.equal(a.depth, b.depth) and torch.equal(a.rgb, b.rgb)
+    assert torch.equal(a.features, a.logits)
+
+
+def test_same_seed_same_weights_and_fit_continues(scene):
+    cfg = replace(SemanticNeRF.preset_configs["tiny"], steps=15)
+    labels = scene.labels[scene.train_ids]
+    fields = [SemanticNeRF.create(scene, "tiny", CPU, seed=s, config=cfg) for s in (3, 3, 4)]
+    for f in fields:
+        f.fit(scene, labels, progress=False)
+    sd = [f.coarse.state_dict() for f in fields]
+    assert all(torch.equal(sd[0][k], sd[1][k]) for k in sd[0])
+    assert not all(torch.equal(sd[0][k], sd[2][k]) for k in sd[0])
+    before = {k: v.clone() for k, v in sd[0].items()}
+    fields[0].fit(scene, labels, progress=False)  # warm retraining continues from these weights
+    assert fields[0].step == 30
+    assert not all(torch.equal(before[k], fields[0].coarse.state_dict()[k]) for k in before)
+
+
+def test_onnx_export_matches_torch(scene, trained, tmp_path):
+    import onnx
+    import onnxruntime as ort
+
+    field, _ = trained
+    path = tmp_path / "field.onnx"
+    field.export_onnx(path)
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["semal_plugin.network"] == "coarse" and meta["semal_plugin.num_classes"] == str(scene.num_classes)
+    g = torch.Generator().manual_seed(0)
+    lo, hi = field.bounds
+    for n in (7, 500):  # the N axis is dynamic
+        pts = lo + (hi - lo) * torch.rand(n, 3, generator=g)
+        dirs = nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        sigma, rgb, logits = sess.run(None, {"points": pts.numpy(), "viewdirs": dirs.numpy()})
+        with torch.no_grad():
+            raw, rgb_t, logits_t = field.coarse(pts[:, None], dirs)
+        assert sigma.shape == (n,) and rgb.shape == (n, 3) and logits.shape == (n, scene.num_classes)
+        np.testing.assert_allclose(sigma, activate_density(raw[:, 0], field.config.density_activation).numpy(), atol=1e-4, rtol=1e-4)
+        np.testing.assert_allclose(rgb, rgb_t[:, 0].numpy(), atol=1e-4)
+        np.testing.assert_allclose(logits, logits_t[:, 0].numpy(), atol=1e-4, rtol=1e-4)
