@@ -100,7 +100,8 @@ class SemanticNeRFNet(nn.Module):
 # occupied runs of an undilated 128^3 sensor-depth grid, one network, softplus density without
 # noise, an L1 depth loss, rays from every training image with half of each batch drawn
 # class-uniformly from the labelled pixels (rare classes otherwise starve under fixed-step
-# training, REFERENCE.md), and a 20x higher learning rate decayed 10x over the (short) run.
+# training, REFERENCE.md), a 20x higher learning rate decayed 10x over the (short) run, and
+# bfloat16 matmuls where the hardware has them.
 _CPU = dict(
     n_fine=0,
     sigma_noise_std=0.0,
@@ -114,6 +115,7 @@ _CPU = dict(
     class_balanced=True,
     lr=1e-2,
     skips=(),
+    mixed_precision="auto",  # bf16 matmuls: 4-6x the fp32 rate with AMX; same mIoU on the room
 )
 
 

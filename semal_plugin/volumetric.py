@@ -100,6 +100,9 @@ class VolumetricConfig:
     image_width: int = 320  # working width the preset is meant for (the controller may resize to it)
     chunk_samples: int = 1 << 18  # point-network evaluations per rendering chunk (bounds memory)
     compile: bool = False  # torch.compile the point network (silent fallback to eager)
+    # Point network under bfloat16 autocast: "auto" = where the hardware has fast bf16 matmuls
+    # (CPUs with AMX, CUDA GPUs with bf16), else float32. Compositing and losses stay float32.
+    mixed_precision: Literal["off", "bf16", "auto"] = "off"
 
 
 def scene_points(scene: Scene, frames: np.ndarray, max_points: int = 4_000_000) -> np.ndarray | None:
@@ -149,6 +152,15 @@ def activate_density(raw: torch.Tensor, kind: str) -> torch.Tensor:
     if kind == "softplus":
         return F.softplus(raw)
     return torch.exp(raw.clamp(max=15.0))  # "exp": instant-NGP style, clamped against overflow
+
+
+def _use_bf16(mode: str, device: torch.device) -> bool:
+    if mode != "auto":
+        return mode == "bf16"
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private in torch 2.x; absent = no
+    return device.type == "cpu" and callable(amx) and bool(amx())
 
 
 class _Batch:
@@ -276,6 +288,7 @@ class VolumetricField(FieldModel):
         self._gen.manual_seed(self.seed)
         self._optimizer: torch.optim.Optimizer | None = None
         self._compiled: dict[int, object] = {}
+        self._bf16 = _use_bf16(config.mixed_precision, self._device)
 
     # ----- what an adapter provides -------------------------------------------------------------
     @abstractmethod
@@ -350,13 +363,15 @@ class VolumetricField(FieldModel):
     def _eval(self, net, t, origins, dirs, viewdirs, norms, train):
         pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
         fn = self._net(net)
-        try:
-            raw, rgb, logits = fn(pts, viewdirs)
-        except Exception:
-            if fn is net:
-                raise
-            self._compiled[id(net)] = net  # compiled graph failed at run time: fall back silently
-            raw, rgb, logits = net(pts, viewdirs)
+        with torch.autocast(self._device.type, dtype=torch.bfloat16, enabled=self._bf16):
+            try:
+                raw, rgb, logits = fn(pts, viewdirs)
+            except Exception:
+                if fn is net:
+                    raise
+                self._compiled[id(net)] = net  # compiled graph failed at run time: fall back silently
+                raw, rgb, logits = net(pts, viewdirs)
+        raw, rgb, logits = raw.float(), rgb.float(), logits.float()
         if train and self.config.sigma_noise_std > 0:
             raw = raw + torch.randn(raw.shape, generator=self._gen, device=raw.device) * self.config.sigma_noise_std
         w = alpha_weights(activate_density(raw, self.config.density_activation), t, norms)
