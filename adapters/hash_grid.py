@@ -47,7 +47,7 @@ class HashGridConfig(VolumetricConfig):
     # Semantic path: "smooth" = coarse levels + low-frequency encoding, "plain" = full encoding.
     semantic_input: Literal["smooth", "plain"] = "smooth"
     semantic_levels: int = 4  # coarse levels the smooth path reads
-    semantic_freqs: int = 4  # NeRF positional-encoding frequencies of the smooth path (0 = none)
+    semantic_freqs: int = 0  # positional-encoding frequencies added to the smooth path (0 = none)
     semantic_layers: int = 2  # hidden layers of the semantic MLP
     # Without sensor depth there is no grid to guide the samples: depth_guided configs fall back to
     # NeRF's hierarchical sampling with these many coarse and fine samples (and a fine network).
@@ -172,6 +172,7 @@ _CPU = dict(
     depth_weight=0.1,
     images_per_step=0,
     labelled_ray_fraction=0.25,
+    chunk_samples=1 << 15,  # rendering chunks that stay in cache: ~1.5x faster on the CPU than 2^18
 )
 
 
@@ -181,8 +182,8 @@ class HashGridField(VolumetricField):
     preset_configs = {
         "tiny": HashGridConfig(
             steps=150, rays_per_step=512, n_coarse=6, num_levels=8, log2_table_size=12, max_resolution=128,
-            width=32, geo_features=7, colour_layers=1, sh_degree=2, lr=1e-2, lr_decay_steps=150,
-            semantic_weight=0.5, image_width=48, **_CPU,
+            width=32, geo_features=7, colour_layers=1, sh_degree=2, semantic_freqs=4, lr=1e-2,
+            lr_decay_steps=150, semantic_weight=0.5, image_width=48, **_CPU,
         ),
         "fast": HashGridConfig(
             steps=1500, rays_per_step=2048, n_coarse=6, num_levels=12, log2_table_size=16, max_resolution=1024,
