@@ -74,9 +74,13 @@ class SemanticNeRFNet(nn.Module):
             h = F.relu(layer(h), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
-        sigma = self.alpha_linear(h).reshape(r, s)
-        logits = self.semantic_linear(h).reshape(r, s, -1)
-        feature = self.feature_linear(h)
+        # The three layers reading the trunk output (density, feature, semantic hidden) run as one
+        # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
+        heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
+        z = F.linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
+        sigma = z[:, 0].reshape(r, s)
+        feature = z[:, 1 : 1 + self.cfg.width]
+        logits = self.semantic_linear[2](F.relu(z[:, 1 + self.cfg.width :])).reshape(r, s, -1)
         # views_linear on cat([feature, enc(dir)]): the direction part is the same for all samples of
         # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)

@@ -24,9 +24,8 @@ An adapter that is "a point network + NeRF volume rendering" plugs in by subclas
   `config.density_activation` (relu: Semantic-NeRF). A network may define `flops_per_sample()`
   and `flops_per_ray()` (per-ray work such as a view-direction layer); otherwise 2*in*out of every
   nn.Linear is counted per sample (used by bench_fields).
-- Optional hooks: `make_optimizer(params)` (default: Adam at config.lr; a param group may carry
-  "lr_scale", which the lr schedule multiplies in) and `extra_loss()` (a regulariser added to every
-  step's loss; default none).
+- Optional hook: `make_optimizer(params)` (default: Adam at config.lr; a param group may carry
+  "lr_scale", which the lr schedule multiplies in).
 - The base owns: ray sampling from the training frames (seeded torch.Generator: same seed, same
   weights on the CPU), stratified + importance sampling, depth-guided sampling through an
   `OccupancyGrid`, compositing, losses, the lr schedule, the rich progress bar, chunked
@@ -99,6 +98,7 @@ class VolumetricConfig:
     # Engineering.
     image_width: int = 320  # working width the preset is meant for (the controller may resize to it)
     chunk_samples: int = 1 << 18  # point-network evaluations per rendering chunk (bounds memory)
+    train_chunk_rays: int = 0  # >0: forward/backward each step's rays in chunks (same gradient)
     compile: bool = False  # torch.compile the point network (silent fallback to eager)
     # Point network under bfloat16 autocast: "auto" = where the hardware has fast bf16 matmuls
     # (CPUs with AMX, CUDA GPUs with bf16), else float32. Compositing and losses stay float32.
@@ -299,10 +299,6 @@ class VolumetricField(FieldModel):
         """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999; eps 1e-8 is torch's default)."""
         return torch.optim.Adam(params, lr=self.config.lr)
 
-    def extra_loss(self) -> torch.Tensor | None:
-        """A regulariser added to each step's loss (none by default)."""
-        return None
-
     # ----- construction ------------------------------------------------------------------------
     @classmethod
     def preset_config(cls, preset: str) -> VolumetricConfig:
@@ -416,22 +412,44 @@ class VolumetricField(FieldModel):
         return RenderOutput(logits=cat["logits"], depth=cat["depth"], rgb=cat["rgb"])
 
     # ----- training ----------------------------------------------------------------------------
-    def _loss(self, passes: list[dict], batch: _Batch) -> torch.Tensor:
+    def _loss(self, passes: list[dict], batch: _Batch, rows: slice, counts: tuple) -> torch.Tensor:
+        """The step's loss restricted to batch rays `rows`, normalised by whole-batch counts
+        (rays, labelled rays, rays with depth), so that chunk losses add up to the batch loss."""
         cfg = self.config
-        lab = batch.labels
-        n_lab = (lab >= 0).sum().clamp(min=1)
+        n_rays, n_lab, n_depth = counts
+        lab = batch.labels[rows]
         loss = torch.zeros((), device=self._device)
         for p in passes:
-            loss = loss + F.mse_loss(p["rgb"], batch.rgb)
+            loss = loss + F.mse_loss(p["rgb"], batch.rgb[rows], reduction="sum") / (3 * n_rays)
             if cfg.semantic_weight > 0:
                 ce = F.cross_entropy(p["logits"], lab, ignore_index=-1, reduction="sum") / n_lab
                 loss = loss + cfg.semantic_weight * ce
             if cfg.depth_weight > 0 and batch.depth is not None:
-                ok = batch.depth > 0
-                err = (p["depth"] - batch.depth).abs() * ok
-                loss = loss + cfg.depth_weight * err.sum() / ok.sum().clamp(min=1)
-        extra = self.extra_loss()
-        return loss if extra is None else loss + extra
+                d = batch.depth[rows]
+                err = (p["depth"] - d).abs() * (d > 0)
+                loss = loss + cfg.depth_weight * err.sum() / n_depth
+        return loss
+
+    def _step(self, batch: _Batch) -> torch.Tensor:
+        """Forward and backward of one batch, in chunks of config.train_chunk_rays rays whose
+        gradients accumulate (the same loss and gradient as the whole batch at once, in less
+        memory). Returns the (detached) batch loss."""
+        n = len(batch.rgb)
+        counts = (
+            n,
+            (batch.labels >= 0).sum().clamp(min=1),
+            (batch.depth > 0).sum().clamp(min=1) if batch.depth is not None else 1,
+        )
+        chunk = self.config.train_chunk_rays or n
+        total = torch.zeros((), device=self._device)
+        for i in range(0, n, chunk):
+            rows = slice(i, i + chunk)
+            band = (batch.band[0][rows], batch.band[1][rows]) if batch.band is not None else None
+            passes = self._passes(batch.origins[rows], batch.dirs[rows], train=True, band=band)
+            loss = self._loss(passes, batch, rows, counts)
+            loss.backward()
+            total += loss.detach()
+        return total
 
     def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
         t_start = time.perf_counter()
@@ -466,17 +484,15 @@ class VolumetricField(FieldModel):
                 lr = self.lr_at(self.step)
                 for g in opt.param_groups:
                     g["lr"] = lr * g.get("lr_scale", 1.0)
-                batch = data.sample(cfg, self._gen)
-                loss = self._loss(self._passes(batch.origins, batch.dirs, train=True, band=batch.band), batch)
                 opt.zero_grad(set_to_none=True)
-                loss.backward()
+                loss = self._step(data.sample(cfg, self._gen))
                 opt.step()
                 self.step += 1
                 if bar is not None and (i % 10 == 9 or i == steps - 1):
-                    loss_value = float(loss.detach())
+                    loss_value = float(loss)
                     bar.update(task, completed=i + 1, loss=loss_value, rays=(i + 1) * cfg.rays_per_step / (time.perf_counter() - t_start))
             if steps:
-                loss_value = float(loss.detach())
+                loss_value = float(loss)
         finally:
             if bar is not None:
                 bar.stop()

@@ -201,3 +201,15 @@ def test_onnx_export_matches_torch(scene, trained, tmp_path):
         np.testing.assert_allclose(sigma, activate_density(raw[:, 0], field.config.density_activation).numpy(), atol=1e-4, rtol=1e-4)
         np.testing.assert_allclose(rgb, rgb_t[:, 0].numpy(), atol=1e-4)
         np.testing.assert_allclose(logits, logits_t[:, 0].numpy(), atol=1e-4, rtol=1e-4)
+
+
+def test_chunked_training_step_equals_the_whole_batch(scene):
+    cfg = replace(SemanticNeRF.preset_configs["tiny"], steps=3, mixed_precision="off")
+    labels = scene.labels[scene.train_ids]
+    whole = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=cfg)
+    chunked = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_rays=100))
+    a = whole.fit(scene, labels, progress=False)
+    b = chunked.fit(scene, labels, progress=False)
+    assert a.final_loss == pytest.approx(b.final_loss, rel=1e-5)
+    for (k, v), w in zip(whole.coarse.state_dict().items(), chunked.coarse.state_dict().values()):
+        assert torch.allclose(v, w, atol=1e-5), k
