@@ -89,7 +89,7 @@ class HashEncoding(nn.Module):
         # Hashed levels keep the low log2(T) bits (& replaces % for a power-of-two T); dense keep all.
         mask = torch.tensor([-1 if d else self.table_size - 1 for d in dense], dtype=torch.int32)
         self.register_buffer("mask", mask[:, None, None, None], persistent=False)
-        self.register_buffer("offsets", torch.tensor(offsets, dtype=torch.int32)[:, None, None], persistent=False)
+        self.register_buffer("offsets", torch.tensor(offsets, dtype=torch.int32).view(-1, 1, 1, 1, 1), persistent=False)
         self.register_buffer("one_zero", torch.tensor([[1.0], [0.0]]), persistent=False)
         self.register_buffer("minus_plus", torch.tensor([[-1.0], [1.0]]), persistent=False)
 
@@ -107,15 +107,12 @@ class HashEncoding(nn.Module):
         frac = pos - p0
         # Per axis, the (lower, upper) vertex terms [L, 3, 2, N]; int32 products wrap mod 2^32,
         # which keeps the low bits the hash needs. The level offset goes into the x terms.
-        pair = (p0.to(torch.int32) * self.mult)[:, :, None, :] + self.pair_step
-        pair &= self.mask
-        pair[:, 0] += self.offsets
-        px, py, pz = pair[:, 0, :, None, None], pair[:, 1, None, :, None], pair[:, 2, None, None, :]
-        idx = torch.empty(self.num_levels, 2, 2, 2, n, dtype=torch.int32, device=x.device)
-        if k > 0:  # dense: x + y (N+1) + z (N+1)^2
-            torch.add(px[:k] + py[:k], pz[:k], out=idx[:k])
-        if k < self.num_levels:  # hashed: (x p1) xor (y p2) xor (z p3)
-            torch.bitwise_xor(px[k:] ^ py[k:], pz[k:], out=idx[k:])
+        pair = ((p0.to(torch.int32) * self.mult)[:, :, None, :] + self.pair_step) & self.mask
+        px = pair[:, 0, :, None, None] + self.offsets
+        py, pz = pair[:, 1, None, :, None], pair[:, 2, None, None, :]
+        dense = px[:k] + py[:k] + pz[:k]  # x + y (N+1) + z (N+1)^2
+        hashed = px[k:] ^ py[k:] ^ pz[k:]  # (x p1) xor (y p2) xor (z p3)
+        idx = dense if k == self.num_levels else hashed if k == 0 else torch.cat([dense, hashed])
         wp = frac[:, :, None, :] * self.minus_plus + self.one_zero  # (1 - f, f) per axis
         w = wp[:, 0, :, None, None] * wp[:, 1, None, :, None] * wp[:, 2, None, None, :]
         return idx.view(self.num_levels, 8, n), w.view(self.num_levels, 8, n)
