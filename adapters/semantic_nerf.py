@@ -78,9 +78,9 @@ class SemanticNeRFNet(nn.Module):
         # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
         heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
         z = F.linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
-        sigma = z[:, 0].reshape(r, s)
-        feature = z[:, 1 : 1 + self.cfg.width]
-        logits = self.semantic_linear[2](F.relu(z[:, 1 + self.cfg.width :])).reshape(r, s, -1)
+        sigma, feature, sem = z.split([1, self.cfg.width, self.cfg.semantic_width], 1)  # one backward cat
+        sigma = sigma.reshape(r, s)
+        logits = self.semantic_linear[2](F.relu(sem)).reshape(r, s, -1)
         # views_linear on cat([feature, enc(dir)]): the direction part is the same for all samples of
         # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)

@@ -89,6 +89,10 @@ def bench_train(
     data = field.prepare_training(scene, scene.labels[scene.train_ids])
     setup_s = time.perf_counter() - t
     field.train_steps(data, max(1, steps // 10))  # warm-up: allocator, caches, compilation
+    use_matmul = hasattr(field, "forward_flops_per_ray") and (matmul if matmul is not None else preset == "paper")
+    # The yardstick is timed before and after the steps (and averaged), so that a machine whose
+    # speed drifts (shared cores, clocks) is compared with itself.
+    before = matmul_gflops(dev) if use_matmul else 0.0
     _sync(dev)
     stats = field.train_steps(data, steps)
     _sync(dev)
@@ -109,8 +113,8 @@ def bench_train(
     if hasattr(field, "forward_flops_per_ray"):
         flops = 3.0 * field.forward_flops_per_ray() * stats.rays_per_s  # FLOP/s of training
         out["gflops"] = flops / 1e9
-        if matmul if matmul is not None else preset == "paper":
-            out["matmul_gflops"] = matmul_gflops(dev)
+        if use_matmul:
+            out["matmul_gflops"] = 0.5 * (before + matmul_gflops(dev))
             out["flop_efficiency"] = out["gflops"] / out["matmul_gflops"]
     out.update(_memory(dev))
     return out

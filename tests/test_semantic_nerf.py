@@ -206,8 +206,8 @@ def test_onnx_export_matches_torch(scene, trained, tmp_path):
 def test_chunked_training_step_equals_the_whole_batch(scene):
     cfg = replace(SemanticNeRF.preset_configs["tiny"], steps=3, mixed_precision="off")
     labels = scene.labels[scene.train_ids]
-    whole = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=cfg)
-    chunked = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_rays=100))
+    whole = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_samples=1 << 30))
+    chunked = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_samples=600))  # 100 rays
     a = whole.fit(scene, labels, progress=False)
     b = chunked.fit(scene, labels, progress=False)
     assert a.final_loss == pytest.approx(b.final_loss, rel=1e-5)
