@@ -6,14 +6,17 @@ encoding (adapters/hash_encoding.py) -> density MLP (1 hidden layer) giving raw 
 direction (Instant-NGP's layout) -> RGB; a semantic MLP -> C logits.
 
 Semantics need a smooth path (REFERENCE.md "Findings measured here", label propagation): with the
-fine levels as input, every unlabelled cell keeps its own collision-noise value and sparse labels do
-not spread (a hash grid + MLP: 41% held-out mIoU at 5% labels against 84% for a Fourier MLP).
-`semantic_input="smooth"` (default) feeds the semantic MLP only the coarse, collision-free levels
-and a low-frequency positional encoding of the point; `"plain"` feeds it the full encoding.
+fine levels as input, every unlabelled cell keeps its own collision-noise value and sparse labels
+barely spread. `semantic_input="smooth"` (default) feeds the semantic MLP only the
+`semantic_levels` coarse levels (dense, collision-free), optionally with a low-frequency
+positional encoding (`semantic_freqs`); `"plain"` feeds it the full encoding. Measured on the
+built-in room at 160x120 (fast preset, held-out mIoU): 5% of SEEDS superpixels labelled, plain
+0.38, smooth 0.53 (Semantic-NeRF's fast preset: 0.38); all labels, plain 0.83, smooth 0.84.
 
-Rendering, sampling, training, checkpoints and presets come from `VolumetricField`; the CPU presets
-sample a few points inside the first occupied band of a sensor-depth occupancy grid
-(`depth_guided`), which is this adapter's empty-space skipping.
+Rendering, sampling, training, checkpoints and presets come from `VolumetricField`. Empty-space
+skipping is the base's depth-guided sampling: the CPU presets place 6 samples per ray in the
+occupied bands of a sensor-depth occupancy grid. Scenes without depth fall back to NeRF's
+hierarchical sampling (`fallback_coarse` + `fallback_fine` samples, a fine network).
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ class HashGridConfig(VolumetricConfig):
     geo_features: int = 15
     colour_layers: int = 2  # hidden layers of the colour MLP
     sh_degree: int = 4  # 0 = colour without view dependence
-    # Semantic path: "smooth" = coarse levels + low-frequency encoding, "plain" = full encoding.
+    # Semantic path: "smooth" = coarse levels (+ optional low-frequency encoding), "plain" = all levels.
     semantic_input: Literal["smooth", "plain"] = "smooth"
     semantic_levels: int = 4  # coarse levels the smooth path reads
     semantic_freqs: int = 0  # positional-encoding frequencies added to the smooth path (0 = none)

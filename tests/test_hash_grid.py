@@ -17,11 +17,13 @@ from semal_plugin.rays import frame_rays
 from semal_plugin.rendering import alpha_weights, stratified_samples
 
 
-def test_level_resolutions_follow_the_growth_factor():
-    res = level_resolutions(16, 16, 2048)
-    assert res[0] == 16 and res[-1] == 2048
-    b = np.exp((np.log(2048) - np.log(16)) / 15)
-    assert res == [int(np.floor(16 * b**lvl + 1e-6)) for lvl in range(16)]
+def test_level_resolutions_and_dense_levels():
+    # Instant-NGP's 16 levels from 16 to 2048: b = 2^(7/15), N_l = floor(16 b^l).
+    expected = [16, 22, 30, 42, 58, 80, 111, 153, 212, 294, 406, 561, 776, 1072, 1482, 2048]
+    assert level_resolutions(16, 16, 2048) == expected
+    enc = HashEncoding(num_levels=16, log2_table_size=16, max_resolution=2048)
+    assert enc.num_dense == 3  # (N+1)^3 <= 2^16 for N = 16, 22, 30; 43^3 > 2^16
+    assert all(o % enc.table_size == 0 for o in enc.level_offsets[enc.num_dense :])
 
 
 def _vertex_rows(enc: HashEncoding, level: int) -> np.ndarray:
