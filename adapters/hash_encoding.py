@@ -100,7 +100,7 @@ class HashEncoding(nn.Module):
     def corners(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Table rows and trilinear weights of the 8 vertices per level of points x [N, 3]:
         [L, 8, N] int32 and float, corner c = 4 dx + 2 dy + dz."""
-        n, k = x.shape[0], self.num_dense
+        k = self.num_dense
         pos = x.clamp(0.0, 1.0).t().contiguous()[None] * self.res  # [L, 3, N], points innermost
         # A point on the upper face belongs to the last cell (weight 1 on its upper vertices).
         p0 = torch.minimum(pos.floor(), self.res - 1)
@@ -115,14 +115,14 @@ class HashEncoding(nn.Module):
         idx = dense if k == self.num_levels else hashed if k == 0 else torch.cat([dense, hashed])
         wp = frac[:, :, None, :] * self.minus_plus + self.one_zero  # (1 - f, f) per axis
         w = wp[:, 0, :, None, None] * wp[:, 1, None, :, None] * wp[:, 2, None, None, :]
-        return idx.view(self.num_levels, 8, n), w.view(self.num_levels, 8, n)
+        return idx.view(self.num_levels, 8, -1), w.view(self.num_levels, 8, -1)  # -1: traced N stays dynamic
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """[N, L*F] features, level-major (a transposed view: the linear layers that read it take
         it without a copy)."""
         idx, w = self.corners(x)
         out = _TrilinearGather.apply(self.table, idx.long(), w)  # [F, L, N]
-        return out.transpose(0, 1).reshape(self.output_dim, x.shape[0]).t()
+        return out.transpose(0, 1).reshape(self.output_dim, -1).t()
 
 
 class _TrilinearGather(torch.autograd.Function):

@@ -164,7 +164,7 @@ def _positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
     if n_freqs == 0:
         return x
     xf = x[:, None, :] * (torch.pi * 2.0 ** torch.arange(n_freqs, device=x.device, dtype=x.dtype))[None, :, None]
-    return torch.cat([x, torch.sin(xf).reshape(len(x), -1), torch.cos(xf).reshape(len(x), -1)], -1)
+    return torch.cat([x, torch.sin(xf).flatten(1), torch.cos(xf).flatten(1)], -1)  # flatten: ONNX-traceable
 
 
 # CPU departures shared by the small presets (named VolumetricConfig options, semal_plugin.volumetric).

@@ -96,7 +96,7 @@ def alpha_weights(sigma: torch.Tensor, t: torch.Tensor, ray_norm: torch.Tensor |
 
 def composite(weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     """sum_i w_i v_i: weights [R, S], values [R, S, K] -> [R, K] (rgb, semantic logits, features)."""
-    return torch.bmm(weights.unsqueeze(1), values).squeeze(1)
+    return (weights.unsqueeze(-1) * values).sum(1)  # 2x faster than bmm at a few samples a ray
 
 
 def render_depth(weights: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

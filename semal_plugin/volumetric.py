@@ -33,16 +33,24 @@ An adapter that is "a point network + NeRF volume rendering" plugs in by subclas
 
 Faithful Semantic-NeRF behaviour (REFERENCE.md "Semantic-NeRF") is what the config defaults give;
 every CPU-friendly departure is a named option that is off by default:
-`depth_guided` (samples only in the first occupied band of a grid built once from the training
-frames' sensor depth), `depth_weight` (L1 loss to sensor depth), `labelled_ray_fraction` and
-`class_balanced` (labelled rays in every batch, optionally drawn class-uniformly), and
-`images_per_step` (1 = ONE random image per step as in the paper, 0 = any training pixel).
+`depth_guided` (samples only in the first `grid_runs` occupied runs of a grid built once from the
+training frames' sensor depth, falling back to near..far where a ray meets nothing; scenes without
+depth fall back to plain stratified sampling), `depth_weight` (L1 loss to sensor depth),
+`labelled_ray_fraction` and `class_balanced` (labelled rays in every batch, optionally drawn
+class-uniformly), `images_per_step` (1 = ONE random image per step as in the paper, 0 = any
+training pixel), `density_activation` and `mixed_precision`. `train_chunk_samples` and
+`chunk_samples` only bound memory; they do not change what is computed.
+
+Checkpoints are one torch.save file: config, num_classes, near/far, bounds, the packed occupancy
+grid, the networks' state_dicts, the step and the seed. Scene-dependent state (grid, bounds) is
+built in `create` from the scene's training frames and travels with the checkpoint.
 """
 
 from __future__ import annotations
 
 import json
 import time
+import warnings
 from abc import abstractmethod
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -88,7 +96,7 @@ class VolumetricConfig:
     sigma_noise_std: float = 1.0  # added to raw density while training
     density_activation: Literal["relu", "softplus", "exp"] = "relu"
     # CPU departures (all off by default = faithful).
-    depth_guided: bool = False  # sample only the first occupied band of a sensor-depth grid
+    depth_guided: bool = False  # sample only occupied runs of a sensor-depth grid (OccupancyGrid)
     grid_resolution: int = 128  # voxels along the longest scene extent
     grid_dilation: int = 1  # voxels of dilation around observed surface points
     grid_runs: int = 2  # occupied runs per ray that share the samples (2: rays grazing a silhouette)
@@ -299,8 +307,12 @@ class VolumetricField(FieldModel):
         """A new point network (see the module docstring for its forward contract)."""
 
     def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
-        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999; eps 1e-8 is torch's default)."""
-        return torch.optim.Adam(params, lr=self.config.lr)
+        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults); the fused
+        kernel where this torch has it for the device (one kernel instead of ~10 per tensor)."""
+        try:
+            return torch.optim.Adam(params, lr=self.config.lr, fused=True)
+        except (RuntimeError, TypeError, ValueError):
+            return torch.optim.Adam(params, lr=self.config.lr)
 
     # ----- construction ------------------------------------------------------------------------
     @classmethod
@@ -318,6 +330,12 @@ class VolumetricField(FieldModel):
         grid = None
         if cfg.depth_guided and points is not None:
             grid = OccupancyGrid.from_points(points, cfg.grid_resolution, cfg.grid_dilation)
+        elif cfg.depth_guided:
+            warnings.warn(
+                f"scene '{scene.name}' has no sensor depth: depth-guided sampling falls back to "
+                f"{cfg.n_coarse} stratified samples over near..far, expect a poor field",
+                stacklevel=2,
+            )
         bounds = scene_bounds(scene, scene.train_ids, points)
         return cls(cfg, scene.num_classes, scene.near, scene.far, bounds, grid, torch.device(device), seed)
 
@@ -551,43 +569,74 @@ class VolumetricField(FieldModel):
         field._gen.manual_seed(field.seed + field.step)
         return field
 
-    def export_onnx(self, path: Path, network: Literal["coarse", "fine"] | None = None) -> None:
-        """Write one point network as ONNX: points [N,3], viewdirs [N,3] (unit) -> sigma [N] (activated,
-        no noise), rgb [N,3], logits [N,C], with a dynamic N. Default: the network that renders (fine
-        if present). Model metadata carries the config, near/far and the network's role as JSON, so
-        an ONNX adapter can rebuild the sampling with semal_plugin.rendering."""
-        import onnx
+    def export_onnx(self, path: Path) -> None:
+        """Write the field as ONNX for the `onnx` adapter (adapters/onnx_field.py): the network that
+        renders (fine if present) to `path` and, with a fine network, the coarse one beside it as
+        `<stem>.coarse.onnx`. Each graph maps points [N,3], viewdirs [N,3] (unit) -> sigma [N]
+        (activated, no noise), rgb [N,3], logits [N,C] with a dynamic N. Metadata (`semal_plugin.*`)
+        carries the config, near/far, bounds and the occupancy grid, so the sampling is rebuilt
+        exactly with semal_plugin.rendering."""
+        import base64
 
-        name = network or ("fine" if self.fine is not None else "coarse")
-        net = self.networks[name]
-        wrapper = _PointExport(net, self.config.density_activation).eval()
-        pts = torch.zeros(16, 3, device=self._device)
-        dirs = torch.nn.functional.normalize(torch.ones(16, 3, device=self._device), dim=-1)
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.onnx.export(
-            wrapper,
-            (pts, dirs),
-            str(tmp),
-            input_names=["points", "viewdirs"],
-            output_names=["sigma", "rgb", "logits"],
-            dynamic_axes={k: {0: "N"} for k in ("points", "viewdirs", "sigma", "rgb", "logits")},
-            opset_version=17,
-            dynamo=False,
-        )
-        model = onnx.load(str(tmp))
         meta = {
             "adapter": self.name,
-            "network": name,
             "config": json.dumps(asdict(self.config)),
             "num_classes": str(self.num_classes),
             "near": repr(self.near),
             "far": repr(self.far),
+            "bounds": json.dumps(self.bounds.tolist()),
         }
+        if self.grid is not None:
+            g = self.grid.state()
+            meta["grid"] = json.dumps({
+                "bits": base64.b64encode(g["bits"].numpy().tobytes()).decode("ascii"),
+                "shape": g["shape"], "lo": g["lo"].tolist(), "voxel": g["voxel"],
+            })
+        targets = {"fine": path, "coarse": path.with_name(path.stem + ".coarse.onnx")} if self.fine is not None \
+            else {"coarse": path}
+        for role, dst in targets.items():
+            self._export_network(self.networks[role], dst, meta | {"network": role})
+
+    def _export_network(self, net: nn.Module, path: Path, meta: dict[str, str]) -> None:
+        import onnx
+
+        _register_bitwise_xor()
+        wrapper = _PointExport(net, self.config.density_activation).eval()
+        pts = torch.zeros(16, 3, device=self._device)
+        dirs = torch.nn.functional.normalize(torch.ones(16, 3, device=self._device), dim=-1)
+        tmp = path.with_name(path.name + ".tmp")
+        # The TorchScript exporter on purpose: the dynamo one needs onnxscript and re-traces the
+        # hash encoding's custom autograd gather; its deprecation notice is not the user's concern.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            torch.onnx.export(
+                wrapper,
+                (pts, dirs),
+                str(tmp),
+                input_names=["points", "viewdirs"],
+                output_names=["sigma", "rgb", "logits"],
+                dynamic_axes={k: {0: "N"} for k in ("points", "viewdirs", "sigma", "rgb", "logits")},
+                opset_version=18,  # BitwiseAnd/BitwiseXor (the hash encoding) need opset 18
+                dynamo=False,
+            )
+        model = onnx.load(str(tmp))
         for k, v in meta.items():
             model.metadata_props.add(key=f"semal_plugin.{k}", value=v)
         onnx.save(model, str(tmp))
         tmp.replace(path)
+
+
+def _register_bitwise_xor() -> None:
+    """The TorchScript exporter maps integer `&` to ONNX BitwiseAnd at opset 18 but has no mapping
+    for `^`; the hash encoding's spatial hash needs it."""
+    from torch.onnx import register_custom_op_symbolic
+
+    def xor(g, a, b):
+        return g.op("BitwiseXor", a, b)
+
+    for op in ("aten::__xor_", "aten::bitwise_xor"):
+        register_custom_op_symbolic(op, xor, 18)
 
 
 class _PointExport(nn.Module):

@@ -1,0 +1,136 @@
+"""Adapter `onnx`: a semantic field exported to ONNX, run by onnxruntime.
+
+The way in for fields from elsewhere: any framework that can write an ONNX graph
+`points [N,3], viewdirs [N,3] (unit) -> sigma [N] (activated density), rgb [N,3] in [0,1], logits [N,C]`
+can be scored by every strategy, exported and viewed, without a torch port. The sampling
+(stratified near..far plus importance samples, or depth-guided bands when the export carries an
+occupancy grid) and the compositing are the core's (semal_plugin.rendering via VolumetricField), so
+an exported semal-plugin field renders as it did in torch (tests/test_onnx_field.py).
+
+Metadata read from the model (`semal_plugin.*` keys, written by VolumetricField.export_onnx):
+`num_classes`, `near`, `far`, `config` (JSON of the sampling options; absent keys take the
+VolumetricConfig defaults), optional `grid` (JSON of the occupancy grid) and `bounds`. A separate
+coarse network may lie beside the file as `<name>.coarse.onnx`; without it the one network renders
+both passes.
+
+It renders; it does not train: `fit` and `create` explain that, and `run` (which retrains every
+round) therefore needs a trainable adapter.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from semal_plugin.errors import InputError
+from semal_plugin.field import TrainStats
+from semal_plugin.rendering import OccupancyGrid
+from semal_plugin.scene import Scene
+from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+
+
+def _providers(device: torch.device) -> list[str]:
+    import onnxruntime as ort
+
+    have = ort.get_available_providers()
+    if device.type == "cuda" and "CUDAExecutionProvider" in have:
+        return ["CUDAExecutionProvider", "CPUExecutionProvider"]
+    return ["CPUExecutionProvider"]
+
+
+class OnnxPointNetwork(nn.Module):
+    """An onnxruntime session behind the point-network contract of VolumetricField."""
+
+    def __init__(self, path: Path, device: torch.device):
+        super().__init__()
+        import onnxruntime as ort
+
+        try:
+            self.session = ort.InferenceSession(str(path), providers=_providers(device))
+        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own exception types
+            raise InputError(f"{path}: onnxruntime cannot load this model ({e})") from None
+        names = {i.name for i in self.session.get_inputs()}
+        outs = [o.name for o in self.session.get_outputs()]
+        if names != {"points", "viewdirs"} or outs[:3] != ["sigma", "rgb", "logits"]:
+            raise InputError(f"{path}: expected inputs points, viewdirs and outputs sigma, rgb, logits")
+
+    def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
+        r, s, _ = points.shape
+        pts = points.reshape(-1, 3).float().cpu().numpy()
+        dirs = viewdirs[:, None, :].expand(r, s, 3).reshape(-1, 3).float().cpu().numpy()
+        sigma, rgb, logits = self.session.run(["sigma", "rgb", "logits"], {"points": pts, "viewdirs": dirs})
+        dev = points.device
+        return (
+            torch.from_numpy(sigma).to(dev).reshape(r, s),
+            torch.from_numpy(rgb).to(dev).reshape(r, s, 3),
+            torch.from_numpy(logits).to(dev).reshape(r, s, -1),
+        )
+
+
+class OnnxField(VolumetricField):
+    name = "onnx"
+    config_class = VolumetricConfig
+    preset_configs = {}
+    presets = ()
+
+    def __init__(self, *args, onnx_paths: dict[str, Path], **kw):
+        self._onnx_paths = onnx_paths
+        self._building = iter(["coarse", "fine"])
+        super().__init__(*args, **kw)
+
+    def build_network(self) -> nn.Module:
+        role = next(self._building)
+        return OnnxPointNetwork(self._onnx_paths.get(role, self._onnx_paths["fine"]), self._device)
+
+    @classmethod
+    def create(cls, scene: Scene, preset: str, device: torch.device, seed: int, config=None):
+        raise InputError("the onnx model renders a field trained elsewhere: open it with OnnxField.load(PATH.onnx)")
+
+    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+        raise InputError("an ONNX field cannot be trained here: train it where it came from, or use a trainable --model")
+
+    @classmethod
+    def load(cls, path: Path, device: torch.device) -> "OnnxField":
+        import onnx
+
+        path = Path(path)
+        try:
+            model = onnx.load(str(path), load_external_data=False)
+        except Exception as e:  # noqa: BLE001
+            raise InputError(f"{path}: not a readable ONNX model ({e})") from None
+        meta = {p.key.removeprefix("semal_plugin."): p.value for p in model.metadata_props if p.key.startswith("semal_plugin.")}
+        for key in ("num_classes", "near", "far"):
+            if key not in meta:
+                raise InputError(f"{path}: metadata 'semal_plugin.{key}' is missing (see adapters/onnx_field.py)")
+        known = {f.name for f in dataclasses.fields(VolumetricConfig)}
+        cfg = VolumetricConfig(**{k: v for k, v in json.loads(meta.get("config", "{}")).items() if k in known})
+        # The exported sigma is already activated: relu keeps it as it is. No training options apply.
+        cfg = dataclasses.replace(cfg, density_activation="relu", sigma_noise_std=0.0, mixed_precision="off")
+        grid = None
+        if "grid" in meta:
+            g = json.loads(meta["grid"])
+            grid = OccupancyGrid.from_state(
+                {"bits": torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy()),
+                 "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]},
+                "cpu",
+            )
+        bounds = np.array(json.loads(meta["bounds"]), np.float32) if "bounds" in meta else np.zeros((2, 3), np.float32)
+        coarse = path.with_name(path.stem + ".coarse.onnx")
+        paths = {"fine": path} | ({"coarse": coarse} if coarse.exists() else {})
+        return cls(cfg, int(meta["num_classes"]), float(meta["near"]), float(meta["far"]), bounds, grid,
+                   torch.device(device), 0, onnx_paths=paths)
+
+    def save(self, path: Path) -> None:
+        """A checkpoint of an ONNX field is the model file itself (and its coarse sibling)."""
+        path = Path(path)
+        for role, src in self._onnx_paths.items():
+            dst = path if role == "fine" else path.with_name(path.stem + ".coarse.onnx")
+            if Path(src).resolve() != dst.resolve():
+                shutil.copyfile(src, dst)

@@ -1,0 +1,44 @@
+"""Parity between a field rendered in PyTorch and the same field exported to ONNX and run by onnxruntime."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from semal_plugin.datasets import load_scene
+from semal_plugin.errors import InputError
+from semal_plugin.field import get_adapter
+from semal_plugin.rays import frame_rays, to_tensors
+
+
+@pytest.mark.parametrize("model", ["semantic_nerf", "hash_grid"])
+def test_onnx_render_matches_torch(tiny_scene_dir, tmp_path, model):
+    scene = load_scene("replica", tiny_scene_dir)
+    cls = get_adapter(model)
+    # fp32 on both sides: bf16 autocast (mixed_precision="auto") would differ by its rounding, not by the export
+    cfg = dataclasses.replace(cls.preset_config("tiny"), steps=20, mixed_precision="off")
+    field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=cfg)
+    field.fit(scene, scene.labels[scene.train_ids].astype(np.int64), progress=False)
+    path = tmp_path / "field.onnx"
+    field.export_onnx(path)
+
+    onnx_field = get_adapter("onnx").load(path, torch.device("cpu"))
+    w, h = scene.image_size
+    f = int(scene.test_ids[0])
+    o, d = to_tensors(*frame_rays(scene.intrinsics[f], scene.poses[f], w, h), torch.device("cpu"))
+    a, b = field.render_rays(o, d), onnx_field.render_rays(o, d)
+    assert torch.allclose(a.depth, b.depth, atol=1e-3)
+    assert torch.allclose(a.logits, b.logits, atol=1e-3)
+    assert torch.allclose(a.rgb, b.rgb, atol=1e-4)
+    assert onnx_field.num_classes == scene.num_classes
+
+
+def test_onnx_field_refuses_training_and_bad_files(tiny_scene_dir, tmp_path):
+    cls = get_adapter("onnx")
+    bad = tmp_path / "broken.onnx"
+    bad.write_bytes(b"\x00garbage")
+    with pytest.raises(InputError, match="broken.onnx"):
+        cls.load(bad, torch.device("cpu"))
+    with pytest.raises(InputError, match="trained elsewhere"):
+        cls.create(load_scene("replica", tiny_scene_dir), "fast", torch.device("cpu"), 0)
