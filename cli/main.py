@@ -61,6 +61,8 @@ class Export:
     """default: the latest round that made a selection"""
     output: Path | None = None
     device: str = "auto"
+    onnx: bool = False
+    """also write the round's field as field.onnx (the `onnx` adapter renders it)"""
 
 
 @dataclass
@@ -205,7 +207,7 @@ def handle(cmd, console: Console) -> int:
     elif isinstance(cmd, Export):
         from semal_plugin.export import export_run
 
-        out = export_run(cmd.run, cmd.round, cmd.output, device=cmd.device)
+        out = export_run(cmd.run, cmd.round, cmd.output, device=cmd.device, onnx=cmd.onnx)
         Console().print(f"exported to [bold]{out}[/]")
     elif isinstance(cmd, View):
         from semal_plugin.export import view_run

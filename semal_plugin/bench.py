@@ -51,10 +51,15 @@ def score(cmd) -> dict:
     from .scoring import score_pool
     from semal_plugin.strategies.base import get_strategy
 
-    scene = synthetic_scene(seed=0, width=cmd.width, height=cmd.height, num_frames=cmd.frames)
+    # Every frame is a pool frame: 180 frames x 300 superpixels is the paper's pool (54k regions).
+    scene = synthetic_scene(seed=0, width=cmd.width, height=cmd.height, num_frames=cmd.frames, train_stride=1, test_offset=None)
     regions = cached_regions(scene.images[scene.train_ids], "superpixel", SeedsParams(), cache_dir() / "regions")
     device = resolve_device(cmd.device)
-    field = get_adapter(cmd.model).create(scene, cmd.preset, device, 0)
+    cls = get_adapter(cmd.model)
+    # The field is trained briefly: scoring costs the same whatever the weights (the samples come
+    # from the sensor-depth grid), so a full fit would only make the benchmark slower.
+    config = dataclasses.replace(cls.preset_config(cmd.preset), steps=cmd.train_steps)
+    field = cls.create(scene, cmd.preset, device, 0, config=config)
     t0 = time.perf_counter()
     field.fit(scene, scene.labels[scene.train_ids].astype(np.int64), progress=False)
     fit_s = time.perf_counter() - t0

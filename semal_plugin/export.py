@@ -300,10 +300,11 @@ def export_selection(
 
 def export_run(
     run_dir: Path, round: int | None = None, out_dir: Path | None = None, device: str = "auto",
-    max_points: int = DEFAULT_MAX_POINTS, progress: bool = True,
+    max_points: int = DEFAULT_MAX_POINTS, progress: bool = True, onnx: bool = False,
 ) -> Path:
     """Export the selection made with round `round`'s field (default: the latest round that
-    selected) into out_dir (default run_dir/export/round<k>). Returns out_dir."""
+    selected) into out_dir (default run_dir/export/round<k>); with `onnx`, the field itself too
+    (field.onnx, for the `onnx` adapter and other runtimes). Returns out_dir."""
     # Imported here: the run loader belongs to the controller, which imports the whole core.
     from .controller import open_run
 
@@ -316,6 +317,11 @@ def export_run(
         run.scene, run.regions.maps, run.selected(k), run.field(k), out_dir, max_points=max_points,
         progress=progress, meta={"run": str(run_dir), "round": k},
     )
+    if onnx:
+        field = run.field(k)
+        if not hasattr(field, "export_onnx"):
+            raise InputError(f"{run_dir}: the '{field.name}' field of this run has no ONNX export")
+        field.export_onnx(out_dir / "field.onnx")
     return out_dir
 
 

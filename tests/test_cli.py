@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from semal_plugin.cli.main import main
+from semal_plugin.field import get_adapter
 
 
 def cli(*args, capsys=None):
@@ -61,6 +63,12 @@ def test_run_writes_the_run_directory_and_resumes(tiny_scene_dir, tmp_path, caps
     assert "already holds a run" in capsys.readouterr().err
     assert cli("run", "--resume", out, "--no-progress") == 0
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    # The export writes the selection and, with --onnx, the field that the onnx adapter renders.
+    exp = tmp_path / "export"
+    assert cli("export", "--run", out, "--round", "1", "--output", exp, "--onnx", "--device", "cpu") == 0
+    assert (exp / "points.ply").is_file() and (exp / "cameras.ply").is_file()
+    onnx_field = get_adapter("onnx").load(exp / "field.onnx", torch.device("cpu"))
+    assert onnx_field.num_classes == json.loads((out / "metrics.json").read_text())["dataset"]["num_classes"]
 
 
 def test_resume_after_a_stop_matches_an_uninterrupted_run(tiny_scene_dir, tmp_path):

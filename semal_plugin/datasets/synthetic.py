@@ -699,11 +699,13 @@ def default_cache_dir() -> Path:
 
 
 def synthetic_scene(
-    seed: int = 0, width: int = 320, height: int = 240, num_frames: int = 150, cache_dir: Path | None = None
+    seed: int = 0, width: int = 320, height: int = 240, num_frames: int = 150, cache_dir: Path | None = None,
+    **replica_options,
 ) -> Scene:
-    """The built-in scene of `seed`, generated once into the cache and loaded like Replica."""
+    """The built-in scene of `seed`, generated once into the cache and loaded like Replica
+    (`replica_options` go to load_replica, e.g. its train/test split)."""
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     folder = root / f"room-v{GENERATOR_VERSION}-seed{seed}-{width}x{height}-{num_frames}"
     if not folder.exists():
         _generate(folder, seed, width, height, num_frames, exist_ok=True)
-    return replace(load_replica(folder), name=f"synthetic-room-seed{seed}")
+    return replace(load_replica(folder, **replica_options), name=f"synthetic-room-seed{seed}")
