@@ -8,10 +8,11 @@ and fine networks, 64 stratified + 128 importance samples, sigma noise std 1, lo
 MSE_c + MSE_f + 0.04 (CE_c + CE_f), Adam 5e-4 decayed by 0.1^(step/250000), 1024 rays a step from
 one random image, 100k steps at 320x240 (a GPU run).
 
-`fast` and `tiny` are the CPU presets: a smaller network of the same shape and encoding, one
-network with samples placed only in the first occupied band of a sensor-depth occupancy grid
-(`depth_guided`), an L1 depth loss, rays from all training images with a share drawn from
-labelled pixels. Each departure is a named VolumetricConfig option (semal_plugin.volumetric).
+`fast` and `tiny` are the CPU presets: a smaller network of the same encoding (no skip), one
+network with samples placed only in the first two occupied runs of a sensor-depth occupancy grid
+(`depth_guided`), an L1 depth loss, softplus density, rays from all training images with half of
+each batch drawn class-uniformly from labelled pixels, bf16 matmuls where the CPU has them. Each
+departure is a named VolumetricConfig option (semal_plugin.volumetric).
 """
 
 from __future__ import annotations

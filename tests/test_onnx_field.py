@@ -12,16 +12,22 @@ from semal_plugin.field import get_adapter
 from semal_plugin.rays import frame_rays, to_tensors
 
 
-@pytest.mark.parametrize("model", ["semantic_nerf", "hash_grid"])
-def test_onnx_render_matches_torch(tiny_scene_dir, tmp_path, model):
+@pytest.mark.parametrize(
+    "model, options",
+    [("semantic_nerf", {}), ("hash_grid", {}), ("semantic_nerf", {"depth_guided": False, "n_coarse": 8, "n_fine": 8})],
+    ids=["semantic_nerf", "hash_grid", "semantic_nerf-coarse-fine"],
+)
+def test_onnx_render_matches_torch(tiny_scene_dir, tmp_path, model, options):
     scene = load_scene("replica", tiny_scene_dir)
     cls = get_adapter(model)
     # fp32 on both sides: bf16 autocast (mixed_precision="auto") would differ by its rounding, not by the export
-    cfg = dataclasses.replace(cls.preset_config("tiny"), steps=20, mixed_precision="off")
+    cfg = dataclasses.replace(cls.preset_config("tiny"), steps=20, mixed_precision="off", **options)
     field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=cfg)
     field.fit(scene, scene.labels[scene.train_ids].astype(np.int64), progress=False)
     path = tmp_path / "field.onnx"
     field.export_onnx(path)
+    # A field with a fine network exports its coarse one beside it; the importance samples need it.
+    assert (tmp_path / "field.coarse.onnx").exists() == (field.fine is not None)
 
     onnx_field = get_adapter("onnx").load(path, torch.device("cpu"))
     w, h = scene.image_size
