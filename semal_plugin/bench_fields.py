@@ -6,7 +6,8 @@ room resized to the preset's working width (VolumetricConfig.image_width).
 
 The FLOP rate counts the point networks' linear layers (2*in*out per layer and sample, forward;
 training = 3x forward, since backward is ~2x forward) and compares it with a large fp32 matmul
-timed in the same run, so the efficiency reads against what this machine can do.
+timed in the same run, so the efficiency reads against what this machine can do; and with the
+network's own layer shapes as plain GEMMs (`layer_gemm_gflops`), the most its MLP could reach.
 """
 
 from __future__ import annotations
@@ -58,6 +59,25 @@ def matmul_gflops(device: torch.device, n: int = 4096, repeats: int = 5) -> floa
         a @ b
     _sync(device)
     return 2.0 * n**3 * repeats / (time.perf_counter() - t) / 1e9
+
+
+def layer_gemm_gflops(net: torch.nn.Module, rows: int, device: torch.device, repeats: int = 20) -> float:
+    """fp32 rate of the network's own linear layers as plain GEMMs of `rows` samples (forward only):
+    what its layer shapes allow on this device, a tighter yardstick than the large square matmul."""
+    g = torch.Generator(device=device).manual_seed(0)
+    layers = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    xs = [torch.randn(rows, m.in_features, device=device, generator=g) for m in layers]
+    ws = [m.weight.detach().float() for m in layers]
+    for x, w in zip(xs, ws):
+        torch.nn.functional.linear(x, w)
+    _sync(device)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        for x, w in zip(xs, ws):
+            torch.nn.functional.linear(x, w)
+    _sync(device)
+    flops = 2.0 * rows * repeats * sum(w.shape[0] * w.shape[1] for w in ws)
+    return flops / (time.perf_counter() - t) / 1e9
 
 
 def _setup(model: str, preset: str, device: str, scene: Scene | None, threads: int | None):
@@ -116,6 +136,9 @@ def bench_train(
         if use_matmul:
             out["matmul_gflops"] = 0.5 * (before + matmul_gflops(dev))
             out["flop_efficiency"] = out["gflops"] / out["matmul_gflops"]
+            rows = field.train_chunk_samples or field.config.rays_per_step * int(field.samples_per_ray)
+            out["layer_gemm_gflops"] = layer_gemm_gflops(field.networks["coarse"], rows, dev)
+            out["layer_gemm_efficiency"] = out["gflops"] / out["layer_gemm_gflops"]
     out.update(_memory(dev))
     return out
 

@@ -451,6 +451,12 @@ class VolumetricField(FieldModel):
                 loss = loss + cfg.depth_weight * err.sum() / n_depth
         return loss
 
+    @property
+    def train_chunk_samples(self) -> int:
+        """Point-network evaluations per training chunk; 0 = the whole batch. Auto on the CPU: 2^14,
+        measured fastest for the paper preset (its GEMMs then stay in cache; 2^16 is 1.5x slower)."""
+        return self.config.train_chunk_samples or (1 << 14 if self._device.type == "cpu" else 0)
+
     def _step(self, batch: _Batch) -> torch.Tensor:
         """Forward and backward of one batch in ray chunks (config.train_chunk_samples) whose
         gradients accumulate: the same loss and gradient as the whole batch at once, in less
@@ -461,7 +467,7 @@ class VolumetricField(FieldModel):
             (batch.labels >= 0).sum().clamp(min=1),
             (batch.depth > 0).sum().clamp(min=1) if batch.depth is not None else 1,
         )
-        per_chunk = self.config.train_chunk_samples or (1 << 14 if self._device.type == "cpu" else 0)
+        per_chunk = self.train_chunk_samples
         chunk = max(1, per_chunk // self.samples_per_ray) if per_chunk else n
         total = torch.zeros((), device=self._device)
         for i in range(0, n, chunk):
