@@ -10,8 +10,9 @@ fine levels as input, every unlabelled cell keeps its own collision-noise value 
 barely spread. `semantic_input="smooth"` (default) feeds the semantic MLP only the
 `semantic_levels` coarse levels (dense, collision-free), optionally with a low-frequency
 positional encoding (`semantic_freqs`); `"plain"` feeds it the full encoding. Measured on the
-built-in room at 160x120 (fast preset, held-out mIoU): 5% of SEEDS superpixels labelled, plain
-0.38, smooth 0.53 (Semantic-NeRF's fast preset: 0.38); all labels, plain 0.83, smooth 0.84.
+built-in room at 160x120 (fast preset, seed 0, held-out mIoU): 5% of SEEDS superpixels labelled,
+plain 0.367, smooth 0.470; all labels, plain 0.832, smooth 0.840 (README, "How the CPU presets
+depart").
 
 Rendering, sampling, training, checkpoints and presets come from `VolumetricField`. Empty-space
 skipping is the base's depth-guided sampling: the CPU presets place 6 samples per ray in the
