@@ -82,7 +82,7 @@ class OnnxField(VolumetricField):
 
     def __init__(self, *args, onnx_paths: dict[str, Path], **kw):
         self._onnx_paths = onnx_paths
-        self._building = iter(["coarse", "fine"])
+        self._building = iter(["coarse", "fine"])  # VolumetricField.__init__ builds coarse, then fine
         super().__init__(*args, **kw)
 
     def build_network(self) -> nn.Module:
