@@ -313,14 +313,14 @@ def export_run(
     # The export's device wins over the one recorded at training time (a GPU run viewed on a laptop).
     run = open_run(run_dir, device=device)
     out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
+    field = run.field(k)
+    if onnx and not hasattr(field, "export_onnx"):
+        raise InputError(f"{run_dir}: the '{field.name}' field of this run has no ONNX export")
     export_selection(
-        run.scene, run.regions.maps, run.selected(k), run.field(k), out_dir, max_points=max_points,
+        run.scene, run.regions.maps, run.selected(k), field, out_dir, max_points=max_points,
         progress=progress, meta={"run": str(run_dir), "round": k},
     )
     if onnx:
-        field = run.field(k)
-        if not hasattr(field, "export_onnx"):
-            raise InputError(f"{run_dir}: the '{field.name}' field of this run has no ONNX export")
         field.export_onnx(out_dir / "field.onnx")
     return out_dir
 
