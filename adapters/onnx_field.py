@@ -22,13 +22,13 @@ from __future__ import annotations
 import base64
 import dataclasses
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from semal_plugin.atomic import atomic_write_bytes
 from semal_plugin.errors import InputError
 from semal_plugin.field import TrainStats
 from semal_plugin.rendering import OccupancyGrid
@@ -109,23 +109,13 @@ class OnnxField(VolumetricField):
         for key in ("num_classes", "near", "far"):
             if key not in meta:
                 raise InputError(f"{path}: metadata 'semal_plugin.{key}' is missing (see adapters/onnx_field.py)")
-        known = {f.name for f in dataclasses.fields(VolumetricConfig)}
-        cfg = VolumetricConfig(**{k: v for k, v in json.loads(meta.get("config", "{}")).items() if k in known})
-        # The exported sigma is already activated: relu keeps it as it is. No training options apply.
-        cfg = dataclasses.replace(cfg, density_activation="relu", sigma_noise_std=0.0, mixed_precision="off")
-        grid = None
-        if "grid" in meta:
-            g = json.loads(meta["grid"])
-            grid = OccupancyGrid.from_state(
-                {"bits": torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy()),
-                 "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]},
-                "cpu",
-            )
-        bounds = np.array(json.loads(meta["bounds"]), np.float32) if "bounds" in meta else np.zeros((2, 3), np.float32)
+        try:
+            cfg, grid, bounds, scalars = _parse_metadata(meta)
+        except (ValueError, TypeError, KeyError) as e:
+            raise InputError(f"{path}: malformed semal_plugin metadata ({type(e).__name__}: {e})") from None
         coarse = path.with_name(path.stem + ".coarse.onnx")
         paths = {"fine": path} | ({"coarse": coarse} if coarse.exists() else {})
-        return cls(cfg, int(meta["num_classes"]), float(meta["near"]), float(meta["far"]), bounds, grid,
-                   torch.device(device), 0, onnx_paths=paths)
+        return cls(cfg, *scalars, bounds, grid, torch.device(device), 0, onnx_paths=paths)
 
     def save(self, path: Path) -> None:
         """A checkpoint of an ONNX field is the model file itself (and its coarse sibling)."""
@@ -133,4 +123,19 @@ class OnnxField(VolumetricField):
         for role, src in self._onnx_paths.items():
             dst = path if role == "fine" else path.with_name(path.stem + ".coarse.onnx")
             if Path(src).resolve() != dst.resolve():
-                shutil.copyfile(src, dst)
+                atomic_write_bytes(dst, Path(src).read_bytes())
+
+
+def _parse_metadata(meta: dict[str, str]):
+    """(config, grid or None, bounds [2,3], (num_classes, near, far)) from the `semal_plugin.*` keys."""
+    known = {f.name for f in dataclasses.fields(VolumetricConfig)}
+    cfg = VolumetricConfig(**{k: v for k, v in json.loads(meta.get("config", "{}")).items() if k in known})
+    # The exported sigma is already activated: relu keeps it as it is. No training options apply.
+    cfg = dataclasses.replace(cfg, density_activation="relu", sigma_noise_std=0.0, mixed_precision="off")
+    grid = None
+    if "grid" in meta:
+        g = json.loads(meta["grid"])
+        bits = torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy())
+        grid = OccupancyGrid.from_state({"bits": bits, "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]}, "cpu")
+    bounds = np.array(json.loads(meta["bounds"]), np.float32).reshape(2, 3) if "bounds" in meta else np.zeros((2, 3), np.float32)
+    return cfg, grid, bounds, (int(meta["num_classes"]), float(meta["near"]), float(meta["far"]))

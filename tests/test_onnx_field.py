@@ -48,3 +48,24 @@ def test_onnx_field_refuses_training_and_bad_files(tiny_scene_dir, tmp_path):
         cls.load(bad, torch.device("cpu"))
     with pytest.raises(InputError, match="trained elsewhere"):
         cls.create(load_scene("replica", tiny_scene_dir), "fast", torch.device("cpu"), 0)
+
+
+def test_onnx_field_saves_and_rejects_malformed_metadata(tiny_scene_dir, tmp_path):
+    import onnx
+
+    scene = load_scene("replica", tiny_scene_dir)
+    cls = get_adapter("semantic_nerf")
+    field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=dataclasses.replace(cls.preset_config("tiny"), steps=2))
+    field.export_onnx(tmp_path / "field.onnx")
+    onnx_cls = get_adapter("onnx")
+    loaded = onnx_cls.load(tmp_path / "field.onnx", torch.device("cpu"))
+    loaded.save(tmp_path / "copy.onnx")  # a checkpoint of an ONNX field is the model file
+    assert (tmp_path / "copy.onnx").read_bytes() == (tmp_path / "field.onnx").read_bytes()
+    # A corrupted grid entry is named in one sentence, not a traceback.
+    model = onnx.load(str(tmp_path / "field.onnx"))
+    for p in model.metadata_props:
+        if p.key == "semal_plugin.grid":
+            p.value = "{not json"
+    onnx.save(model, str(tmp_path / "bad.onnx"))
+    with pytest.raises(InputError, match="bad.onnx: malformed semal_plugin metadata"):
+        onnx_cls.load(tmp_path / "bad.onnx", torch.device("cpu"))
