@@ -79,6 +79,7 @@ class OnnxField(VolumetricField):
     config_class = VolumetricConfig
     preset_configs = {}
     presets = ()
+    trainable = False
 
     def __init__(self, *args, onnx_paths: dict[str, Path], **kw):
         self._onnx_paths = onnx_paths

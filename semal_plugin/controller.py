@@ -255,6 +255,8 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
     elif (rd.path / "config.json").exists():
         raise InputError(f"{rd.path} already holds a run: pass --resume {rd.path} to continue it, or choose another --output")
     adapter = get_adapter(config.model)
+    if not adapter.trainable:  # refuse before anything is written to the run directory
+        raise InputError(f"model '{config.model}' renders a field but cannot train one, and every round retrains: choose a trainable --model")
     from semal_plugin.strategies.base import get_strategy
 
     strategy = get_strategy(config.strategy)

@@ -50,6 +50,7 @@ class FieldModel(ABC):
 
     name: ClassVar[str] = ""
     presets: ClassVar[tuple[str, ...]] = ("tiny", "fast", "paper")
+    trainable: ClassVar[bool] = True  # False: renders a field trained elsewhere (e.g. `onnx`); `run` refuses it
 
     @classmethod
     @abstractmethod

@@ -95,3 +95,12 @@ def test_console_script_installed():
     assert res.returncode == 0, res.stderr
     out = json.loads(res.stdout)
     assert out["regions"] == 3000 and out["k"] == 150 and out["seconds"] > 0
+
+
+def test_run_refuses_a_model_that_cannot_train_before_writing_anything(tiny_scene_dir, tmp_path, capsys):
+    out = tmp_path / "onnx-run"
+    args = _run_args(tiny_scene_dir, out)
+    args[args.index("semantic_nerf")] = "onnx"
+    assert cli(*args) == 2
+    assert "cannot train" in capsys.readouterr().err
+    assert not out.exists()
