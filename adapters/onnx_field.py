@@ -19,7 +19,6 @@ round) therefore needs a trainable adapter.
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import json
 from pathlib import Path
@@ -33,7 +32,7 @@ from semal_plugin.errors import InputError
 from semal_plugin.field import TrainStats
 from semal_plugin.rendering import OccupancyGrid
 from semal_plugin.scene import Scene
-from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+from semal_plugin.volumetric import VolumetricConfig, VolumetricField, coarse_onnx_path
 
 
 def _providers(device: torch.device) -> list[str]:
@@ -114,7 +113,7 @@ class OnnxField(VolumetricField):
             cfg, grid, bounds, scalars = _parse_metadata(meta)
         except (ValueError, TypeError, KeyError) as e:
             raise InputError(f"{path}: malformed semal_plugin metadata ({type(e).__name__}: {e})") from None
-        coarse = path.with_name(path.stem + ".coarse.onnx")
+        coarse = coarse_onnx_path(path)
         paths = {"fine": path} | ({"coarse": coarse} if coarse.exists() else {})
         return cls(cfg, *scalars, bounds, grid, torch.device(device), 0, onnx_paths=paths)
 
@@ -122,7 +121,7 @@ class OnnxField(VolumetricField):
         """A checkpoint of an ONNX field is the model file itself (and its coarse sibling)."""
         path = Path(path)
         for role, src in self._onnx_paths.items():
-            dst = path if role == "fine" else path.with_name(path.stem + ".coarse.onnx")
+            dst = path if role == "fine" else coarse_onnx_path(path)
             if Path(src).resolve() != dst.resolve():
                 atomic_write_bytes(dst, Path(src).read_bytes())
 
@@ -133,10 +132,6 @@ def _parse_metadata(meta: dict[str, str]):
     cfg = VolumetricConfig(**{k: v for k, v in json.loads(meta.get("config", "{}")).items() if k in known})
     # The exported sigma is already activated: relu keeps it as it is. No training options apply.
     cfg = dataclasses.replace(cfg, density_activation="relu", sigma_noise_std=0.0, mixed_precision="off")
-    grid = None
-    if "grid" in meta:
-        g = json.loads(meta["grid"])
-        bits = torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy())
-        grid = OccupancyGrid.from_state({"bits": bits, "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]}, "cpu")
+    grid = OccupancyGrid.from_json(meta["grid"], "cpu") if "grid" in meta else None
     bounds = np.array(json.loads(meta["bounds"]), np.float32).reshape(2, 3) if "bounds" in meta else np.zeros((2, 3), np.float32)
     return cfg, grid, bounds, (int(meta["num_classes"]), float(meta["near"]), float(meta["far"]))

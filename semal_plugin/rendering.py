@@ -11,6 +11,9 @@ per metre, so the spacing between samples is `delta_t * ||d||` (Semantic-NeRF's 
 
 from __future__ import annotations
 
+import base64
+import json
+
 import numpy as np
 import torch
 
@@ -168,6 +171,18 @@ class OccupancyGrid:
             "lo": self.lo.cpu(),
             "voxel": self.voxel,
         }
+
+    def to_json(self) -> str:
+        """state() as JSON (bits base64-encoded), for metadata such as an ONNX export's."""
+        g = self.state()
+        bits = base64.b64encode(g["bits"].numpy().tobytes()).decode("ascii")
+        return json.dumps({"bits": bits, "shape": g["shape"], "lo": g["lo"].tolist(), "voxel": g["voxel"]})
+
+    @classmethod
+    def from_json(cls, text: str, device: torch.device | str) -> "OccupancyGrid":
+        g = json.loads(text)
+        bits = torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy())
+        return cls.from_state({"bits": bits, "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]}, device)
 
     @classmethod
     def from_state(cls, state: dict, device: torch.device | str) -> "OccupancyGrid":

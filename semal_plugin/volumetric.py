@@ -48,6 +48,7 @@ built in `create` from the scene's training frames and travels with the checkpoi
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 import warnings
@@ -582,8 +583,6 @@ class VolumetricField(FieldModel):
         (activated, no noise), rgb [N,3], logits [N,C] with a dynamic N. Metadata (`semal_plugin.*`)
         carries the config, near/far, bounds and the occupancy grid, so the sampling is rebuilt
         exactly with semal_plugin.rendering."""
-        import base64
-
         path = Path(path)
         meta = {
             "adapter": self.name,
@@ -594,13 +593,8 @@ class VolumetricField(FieldModel):
             "bounds": json.dumps(self.bounds.tolist()),
         }
         if self.grid is not None:
-            g = self.grid.state()
-            meta["grid"] = json.dumps({
-                "bits": base64.b64encode(g["bits"].numpy().tobytes()).decode("ascii"),
-                "shape": g["shape"], "lo": g["lo"].tolist(), "voxel": g["voxel"],
-            })
-        targets = {"fine": path, "coarse": path.with_name(path.stem + ".coarse.onnx")} if self.fine is not None \
-            else {"coarse": path}
+            meta["grid"] = self.grid.to_json()
+        targets = {"fine": path, "coarse": coarse_onnx_path(path)} if self.fine is not None else {"coarse": path}
         for role, dst in targets.items():
             self._export_network(self.networks[role], dst, meta | {"network": role})
 
@@ -633,6 +627,13 @@ class VolumetricField(FieldModel):
         tmp.replace(path)
 
 
+def coarse_onnx_path(path: Path) -> Path:
+    """Where export_onnx puts the coarse network of a field that also has a fine one."""
+    path = Path(path)
+    return path.with_name(path.stem + ".coarse.onnx")
+
+
+@functools.cache
 def _register_bitwise_xor() -> None:
     """The TorchScript exporter maps integer `&` to ONNX BitwiseAnd at opset 18 but has no mapping
     for `^`; the hash encoding's spatial hash needs it."""

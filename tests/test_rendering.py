@@ -139,6 +139,9 @@ def test_occupancy_grid_bands_find_the_surfaces_in_order(tmp_path):
     torch.save(grid.state(), path)
     back = OccupancyGrid.from_state(torch.load(path, weights_only=True), "cpu")
     assert torch.equal(back.occupied, grid.occupied) and torch.equal(back.lo, grid.lo) and back.voxel == grid.voxel
+    # And so does its JSON form (ONNX metadata).
+    back = OccupancyGrid.from_json(grid.to_json(), "cpu")
+    assert torch.equal(back.occupied, grid.occupied) and torch.equal(back.lo, grid.lo) and back.voxel == grid.voxel
 
 
 def test_stratified_in_intervals_fills_each_interval_by_length():
