@@ -31,7 +31,7 @@ from torch import nn
 
 from semal_plugin.adapters.hash_encoding import HashEncoding
 from semal_plugin.scene import Scene
-from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+from semal_plugin.field import VolumetricConfig, VolumetricField
 
 
 @dataclass(frozen=True)
@@ -168,7 +168,7 @@ def _positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
     return torch.cat([x, torch.sin(xf).flatten(1), torch.cos(xf).flatten(1)], -1)  # flatten: ONNX-traceable
 
 
-# CPU departures shared by the small presets (named VolumetricConfig options, semal_plugin.volumetric).
+# CPU departures shared by the small presets (named VolumetricConfig options, semal_plugin.field.renderer).
 _CPU = dict(
     n_fine=0,
     sigma_noise_std=0.0,
@@ -183,11 +183,11 @@ _CPU = dict(
 class HashGridField(VolumetricField):
     name = "hash_grid"
     config_class = HashGridConfig
-    preset_configs = {
+    presets = {
         "tiny": HashGridConfig(
             steps=150, rays_per_step=512, n_coarse=6, num_levels=8, log2_table_size=12, max_resolution=128,
             width=32, geo_features=7, colour_layers=1, sh_degree=2, semantic_freqs=4, lr=1e-2,
-            lr_decay_steps=150, semantic_weight=0.5, image_width=48, **_CPU,
+            lr_decay_steps=150, semantic_weight=0.5, image_width=80, **_CPU,
         ),
         "fast": HashGridConfig(
             steps=1500, rays_per_step=2048, n_coarse=6, num_levels=12, log2_table_size=16, max_resolution=1024,
@@ -199,13 +199,12 @@ class HashGridField(VolumetricField):
     }
 
     @classmethod
-    def create(cls, scene: Scene, preset: str, device: torch.device, seed: int, config: HashGridConfig | None = None):
-        cfg = config if config is not None else cls.preset_config(preset)
-        if cfg.depth_guided and scene.depths is None:
-            cfg = replace(
-                cfg, depth_guided=False, depth_weight=0.0, n_coarse=cfg.fallback_coarse, n_fine=cfg.fallback_fine
+    def create(cls, scene: Scene, config: HashGridConfig, device: torch.device, seed: int) -> "HashGridField":
+        if config.depth_guided and scene.depths is None:
+            config = replace(
+                config, depth_guided=False, depth_weight=0.0, n_coarse=config.fallback_coarse, n_fine=config.fallback_fine
             )
-        return super().create(scene, preset, device, seed, config=cfg)
+        return super().create(scene, config, device, seed)
 
     def build_network(self) -> nn.Module:
         return HashGridNet(self.config, self.num_classes, self.bounds)

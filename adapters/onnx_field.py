@@ -4,17 +4,17 @@ The way in for fields from elsewhere: any framework that can write an ONNX graph
 `points [N,3], viewdirs [N,3] (unit) -> sigma [N] (activated density), rgb [N,3] in [0,1], logits [N,C]`
 can be scored by every strategy, exported and viewed, without a torch port. The sampling
 (stratified near..far plus importance samples, or depth-guided bands when the export carries an
-occupancy grid) and the compositing are the core's (semal_plugin.rendering via VolumetricField), so
+occupancy grid) and the compositing are the core's (semal_plugin.field.VolumetricRenderer), so
 an exported semal-plugin field renders as it did in torch (tests/test_onnx_field.py).
 
-Metadata read from the model (`semal_plugin.*` keys, written by VolumetricField.export_onnx):
+Metadata read from the model (`semal_plugin.*` keys, written by `semal-plugin export --onnx`):
 `num_classes`, `near`, `far`, `config` (JSON of the sampling options; absent keys take the
 VolumetricConfig defaults), optional `grid` (JSON of the occupancy grid) and `bounds`. A separate
 coarse network may lie beside the file as `<name>.coarse.onnx`; without it the one network renders
 both passes.
 
-It renders; it does not train: `fit` and `create` explain that, and `run` (which retrains every
-round) therefore needs a trainable adapter.
+It renders; it does not train: it subclasses the renderer alone, `fit` and `create` explain that,
+and `run` (which retrains every round) therefore needs a trainable adapter.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ from torch import nn
 
 from semal_plugin.atomic import atomic_write_bytes
 from semal_plugin.errors import InputError
-from semal_plugin.field import TrainStats
-from semal_plugin.rendering import OccupancyGrid
+from semal_plugin.field import TrainStats, VolumetricConfig, VolumetricRenderer
+from semal_plugin.field.checkpoint import coarse_onnx_path, config_from_dict
+from semal_plugin.field.occupancy import OccupancyGrid
 from semal_plugin.scene import Scene
-from semal_plugin.volumetric import VolumetricConfig, VolumetricField, coarse_onnx_path
 
 
 def _providers(device: torch.device) -> list[str]:
@@ -73,24 +73,12 @@ class OnnxPointNetwork(nn.Module):
         )
 
 
-class OnnxField(VolumetricField):
+class OnnxField(VolumetricRenderer):
     name = "onnx"
-    config_class = VolumetricConfig
-    preset_configs = {}
-    presets = ()
     trainable = False
 
-    def __init__(self, *args, onnx_paths: dict[str, Path], **kw):
-        self._onnx_paths = onnx_paths
-        self._building = iter(["coarse", "fine"])  # VolumetricField.__init__ builds coarse, then fine
-        super().__init__(*args, **kw)
-
-    def build_network(self) -> nn.Module:
-        role = next(self._building)
-        return OnnxPointNetwork(self._onnx_paths.get(role, self._onnx_paths["fine"]), self._device)
-
     @classmethod
-    def create(cls, scene: Scene, preset: str, device: torch.device, seed: int, config=None):
+    def create(cls, scene: Scene, config, device: torch.device, seed: int):
         raise InputError("the onnx model renders a field trained elsewhere: open it with OnnxField.load(PATH.onnx)")
 
     def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
@@ -113,9 +101,14 @@ class OnnxField(VolumetricField):
             cfg, grid, bounds, scalars = _parse_metadata(meta)
         except (ValueError, TypeError, KeyError) as e:
             raise InputError(f"{path}: malformed semal_plugin metadata ({type(e).__name__}: {e})") from None
-        coarse = coarse_onnx_path(path)
-        paths = {"fine": path} | ({"coarse": coarse} if coarse.exists() else {})
-        return cls(cfg, *scalars, bounds, grid, torch.device(device), 0, onnx_paths=paths)
+        device = torch.device(device)
+        sibling = coarse_onnx_path(path)
+        # With a coarse sibling, `path` is the fine network; alone, it renders both passes.
+        coarse = OnnxPointNetwork(sibling if sibling.exists() else path, device)
+        fine = OnnxPointNetwork(path, device) if cfg.n_fine > 0 else None
+        field = cls(cfg, *scalars, bounds, grid, device, coarse, fine)
+        field._onnx_paths = {"fine": path} | ({"coarse": sibling} if sibling.exists() else {})
+        return field
 
     def save(self, path: Path) -> None:
         """A checkpoint of an ONNX field is the model file itself (and its coarse sibling)."""
@@ -128,8 +121,7 @@ class OnnxField(VolumetricField):
 
 def _parse_metadata(meta: dict[str, str]):
     """(config, grid or None, bounds [2,3], (num_classes, near, far)) from the `semal_plugin.*` keys."""
-    known = {f.name for f in dataclasses.fields(VolumetricConfig)}
-    cfg = VolumetricConfig(**{k: v for k, v in json.loads(meta.get("config", "{}")).items() if k in known})
+    cfg = config_from_dict(VolumetricConfig, json.loads(meta.get("config", "{}")))
     # The exported sigma is already activated: relu keeps it as it is. No training options apply.
     cfg = dataclasses.replace(cfg, density_activation="relu", sigma_noise_std=0.0, mixed_precision="off")
     grid = OccupancyGrid.from_json(meta["grid"], "cpu") if "grid" in meta else None

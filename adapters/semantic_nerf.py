@@ -1,4 +1,4 @@
-"""Semantic-NeRF (Zhi et al. 2021), the field trained in the paper (REFERENCE.md "Semantic-NeRF").
+"""Semantic-NeRF (Zhi et al. 2021), the field trained in the paper (Sec. III-B, IV-B).
 
 `paper` is the reference model exactly: positional encodings of 10 (xyz / scene scale 10) and 4
 (view direction) frequencies, an 8x256 ReLU trunk with the input re-concatenated after layer
@@ -12,7 +12,7 @@ one random image, 100k steps at 320x240 (a GPU run).
 network with samples placed only in the first two occupied runs of a sensor-depth occupancy grid
 (`depth_guided`), an L1 depth loss, softplus density, rays from all training images with half of
 each batch drawn class-uniformly from labelled pixels, bf16 matmuls where the CPU has them. Each
-departure is a named VolumetricConfig option (semal_plugin.volumetric).
+departure is a named VolumetricConfig option (semal_plugin.field.renderer).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from semal_plugin.volumetric import VolumetricConfig, VolumetricField
+from semal_plugin.field import VolumetricConfig, VolumetricField
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class SemanticNeRFNet(nn.Module):
 # occupied runs of an undilated 128^3 sensor-depth grid, one network, softplus density without
 # noise, an L1 depth loss, rays from every training image with half of each batch drawn
 # class-uniformly from the labelled pixels (rare classes otherwise starve under fixed-step
-# training, REFERENCE.md), a 20x higher learning rate decayed 10x over the (short) run, and
+# training), a 20x higher learning rate decayed 10x over the (short) run, and
 # bfloat16 matmuls where the hardware has them.
 _CPU = dict(
     n_fine=0,
@@ -127,13 +127,13 @@ _CPU = dict(
 class SemanticNeRF(VolumetricField):
     name = "semantic_nerf"
     config_class = SemanticNeRFConfig
-    preset_configs = {
-        # A test-sized field: seconds on one core at 48x36; a coarser, dilated grid because so few
+    presets = {
+        # A test-sized field: seconds on one core at 80x60; a coarser, dilated grid because so few
         # depth pixels leave holes in a fine one.
         "tiny": SemanticNeRFConfig(
             **_CPU | dict(grid_resolution=64, grid_dilation=1),
             steps=200, rays_per_step=512, n_coarse=6, depth=3, width=48, rgb_width=16, semantic_width=32,
-            lr_decay_steps=200, image_width=48,
+            lr_decay_steps=200, image_width=80,
         ),
         # The product's default job: ~30 training frames at 160x120, well under a minute a round.
         "fast": SemanticNeRFConfig(

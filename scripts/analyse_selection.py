@@ -6,7 +6,7 @@ regions, and how many rare classes the final pool labels at all."""
 import json, sys
 from pathlib import Path
 import numpy as np
-from semal_plugin.controller import open_run
+from semal_plugin.loop.rundir import open_run
 root = Path(sys.argv[1])
 rows = {}
 for d in sorted((root / "runs").iterdir()):

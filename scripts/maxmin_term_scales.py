@@ -5,8 +5,8 @@ nearest-labelled distances d_f, d_s that D(x) = min_y d'(x, y) sees when round 1
 import json, sys
 from pathlib import Path
 import numpy as np
-from semal_plugin.controller import open_run
-from semal_plugin.scoring import score_pool
+from semal_plugin.loop.rundir import open_run
+from semal_plugin.loop.scoring import score_pool
 from semal_plugin.strategies.maxmin import maxmin_terms
 r = open_run(Path(sys.argv[1]), device="cpu")
 labelled = r.pool_round_of == 0

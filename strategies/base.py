@@ -3,20 +3,17 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from importlib.metadata import entry_points
 from typing import ClassVar
 
 import numpy as np
 
-from semal_plugin.errors import InputError
-from semal_plugin.stats import PoolStats
-
-STRATEGY_GROUP = "semal_plugin.strategies"
+from semal_plugin.loop.stats import PoolStats
+from semal_plugin.plugins import STRATEGY_GROUP, load_plugin
 
 
 class Strategy(ABC):
     name: ClassVar[str] = ""
-    # Which PoolStats fields the controller must compute: a subset of stats.NEEDS.
+    # Which PoolStats fields the controller must compute: a subset of semal_plugin.loop.stats.NEEDS.
     needs: ClassVar[frozenset[str]] = frozenset()
 
     @abstractmethod
@@ -24,15 +21,6 @@ class Strategy(ABC):
         """Exactly min(k, #unlabelled) distinct unlabelled region ids, deterministic for an rng state."""
 
 
-def available_strategies() -> dict[str, object]:
-    return {ep.name: ep for ep in entry_points(group=STRATEGY_GROUP)}
-
-
 def get_strategy(name: str) -> Strategy:
-    eps = available_strategies()
-    if name not in eps:
-        raise InputError(f"unknown strategy '{name}': available are {', '.join(sorted(eps)) or 'none'}")
-    cls = eps[name].load()
-    if not (isinstance(cls, type) and issubclass(cls, Strategy)):
-        raise InputError(f"entry point '{name}' in group {STRATEGY_GROUP} is not a Strategy subclass")
-    return cls()
+    """A new instance of the strategy registered as `name` (entry-point group `semal_plugin.strategies`)."""
+    return load_plugin(STRATEGY_GROUP, name, Strategy)()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semal_plugin.stats import PoolStats
+from semal_plugin.loop.stats import PoolStats
 
 from .base import Strategy
 from .greedy import GreedySpace, farthest_first, require, unlabelled_budget

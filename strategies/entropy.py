@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semal_plugin.stats import PoolStats
+from semal_plugin.loop.stats import PoolStats
 
 from .base import Strategy
 from .greedy import require, unlabelled_budget

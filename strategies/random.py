@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from semal_plugin.stats import PoolStats
+from semal_plugin.loop.stats import PoolStats
 
 from .base import Strategy
 from .greedy import unlabelled_budget

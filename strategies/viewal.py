@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from semal_plugin.stats import PoolStats
+from semal_plugin.loop.stats import PoolStats
 
 from .base import Strategy
 from .entropy import top_k

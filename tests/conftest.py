@@ -13,7 +13,7 @@ os.environ.setdefault("SEMAL_PLUGIN_CACHE", tempfile.mkdtemp(prefix="semal-plugi
 @pytest.fixture(scope="session")
 def tiny_scene_dir(tmp_path_factory) -> Path:
     """A tiny built-in room in the Replica layout (64x48, 40 frames: 8 train / 8 test)."""
-    from semal_plugin.datasets.synthetic import generate_synthetic
+    from semal_plugin.scene.synthetic import generate_synthetic
 
     out = tmp_path_factory.mktemp("tiny_room")
     return generate_synthetic(out, seed=0, width=64, height=48, num_frames=40)

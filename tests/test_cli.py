@@ -41,7 +41,7 @@ def test_bad_input_is_one_sentence_and_exit_2(tmp_path, capsys):
 
 def _run_args(scene_dir, out, strategy="maxmin", *extra):
     return ["run", "--model", "semantic_nerf", "--strategy", strategy, "--data", "replica", "--data-path", scene_dir,
-            "--preset", "tiny", "--downscale", "1", "--superpixels", "40", "--rounds", "3", "--output", out, "--no-progress", *extra]
+            "--preset", "tiny", "--superpixels", "40", "--rounds", "3", "--output", out, "--no-progress", *extra]
 
 
 def test_run_writes_the_run_directory_and_resumes(tiny_scene_dir, tmp_path, capsys):

@@ -9,9 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from semal_plugin.datasets import load_nerfstudio, load_replica, load_scannet, load_scene
 from semal_plugin.errors import InputError
-from semal_plugin.scene import VOID
+from semal_plugin.scene import VOID, load_nerfstudio, load_replica, load_scannet, load_scene
 
 W, H = 16, 12
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from semal_plugin.errors import InputError
-from semal_plugin.export import (
+from semal_plugin.tools.export import (
     CAMERA_RGB,
     HIGHLIGHT,
     camera_frusta,
@@ -18,9 +18,9 @@ from semal_plugin.export import (
     export_selection,
     resolve_round,
     selection_overlays,
-    view_run,
     write_export,
 )
+from semal_plugin.tools.viewer import view_run
 from semal_plugin.field import FieldModel, RenderOutput, TrainStats
 from semal_plugin.scene import Scene
 
@@ -140,7 +140,7 @@ class PlaneField(FieldModel):
         self._device = torch.device("cpu")
 
     @classmethod
-    def create(cls, scene, preset, device, seed):
+    def create(cls, scene, config, device, seed):
         return cls()
 
     def fit(self, scene, labels, progress=True):

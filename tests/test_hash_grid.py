@@ -12,9 +12,9 @@ from scipy.interpolate import RegularGridInterpolator
 from semal_plugin.adapters.hash_encoding import PRIMES, HashEncoding, level_resolutions
 from semal_plugin.adapters.hash_grid import HashGridField, spherical_harmonics
 from semal_plugin.field import get_adapter
-from semal_plugin.metrics import compute_metrics
-from semal_plugin.rays import frame_rays
-from semal_plugin.rendering import alpha_weights, stratified_samples
+from semal_plugin.loop.metrics import compute_metrics
+from semal_plugin.geometry.rays import frame_rays
+from semal_plugin.field.sampling import alpha_weights, stratified_samples
 
 
 def test_level_resolutions_and_dense_levels():
@@ -119,7 +119,7 @@ def _one_thread():
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from semal_plugin.datasets.synthetic import synthetic_scene
+    from semal_plugin.scene.synthetic import synthetic_scene
 
     return synthetic_scene(seed=0, width=48, height=36, num_frames=30, cache_dir=tmp_path_factory.mktemp("hg"))
 
@@ -140,13 +140,13 @@ def _miou(field, scene, frames, region=np.s_[:, :, :]):
 
 @pytest.fixture(scope="module")
 def trained(scene):
-    field = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    field = HashGridField.create(scene, HashGridField.preset("tiny"), torch.device("cpu"), seed=0)
     field.fit(scene, _train_labels(scene), progress=False)
     return field
 
 
 def test_tiny_preset_beats_chance_on_held_out_frames(scene, trained):
-    untrained = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    untrained = HashGridField.create(scene, HashGridField.preset("tiny"), torch.device("cpu"), seed=0)
     before = _miou(untrained, scene, scene.test_ids)
     after = _miou(trained, scene, scene.test_ids)
     # 24 classes: chance is ~0.04; the untrained field predicts one class nearly everywhere.
@@ -161,7 +161,7 @@ def test_labels_on_the_left_half_spread_to_the_right_half(scene):
     labels[:, :, w // 2 :] = -1
     right = np.s_[:, :, w // 2 :]
     train = scene.train_ids
-    untrained = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=0)
+    untrained = HashGridField.create(scene, HashGridField.preset("tiny"), torch.device("cpu"), seed=0)
     before = _miou(untrained, scene, train, right)
     untrained.fit(scene, labels, progress=False)
     after = _miou(untrained, scene, train, right)
@@ -181,14 +181,14 @@ def test_save_load_round_trip_renders_identically(scene, trained, tmp_path):
 
 
 def test_training_is_deterministic_for_a_seed(scene):
-    cfg = replace(HashGridField.preset_configs["tiny"], steps=10)
+    cfg = replace(HashGridField.presets["tiny"], steps=10)
     states = []
     for _ in range(2):
-        field = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=3, config=cfg)
+        field = HashGridField.create(scene, cfg, torch.device("cpu"), seed=3)
         field.fit(scene, _train_labels(scene), progress=False)
         states.append(field.coarse.state_dict())
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
-    other = HashGridField.create(scene, "tiny", torch.device("cpu"), seed=4, config=cfg).coarse.state_dict()
+    other = HashGridField.create(scene, cfg, torch.device("cpu"), seed=4).coarse.state_dict()
     assert not torch.equal(other["encoding.table"], states[0]["encoding.table"])
 
 
@@ -211,8 +211,8 @@ def test_rendering_weights_sum_to_at_most_one(scene, trained):
 
 def test_registered_and_presets_sized_as_described():
     assert get_adapter("hash_grid") is HashGridField
-    assert HashGridField.presets == ("tiny", "fast", "paper")
-    paper = HashGridField.preset_configs["paper"]
+    assert tuple(HashGridField.presets) == ("tiny", "fast", "paper")
+    paper = HashGridField.presets["paper"]
     assert (paper.num_levels, paper.log2_table_size, paper.max_resolution) == (16, 19, 2048)
     for name in ("smooth", "plain"):
         assert replace(paper, semantic_input=name).semantic_input == name
@@ -220,8 +220,8 @@ def test_registered_and_presets_sized_as_described():
 
 def test_scene_without_depth_falls_back_to_hierarchical_sampling(scene):
     no_depth = replace(scene, depths=None)
-    cfg = replace(HashGridField.preset_configs["tiny"], steps=3)
-    field = HashGridField.create(no_depth, "tiny", torch.device("cpu"), seed=0, config=cfg)
+    cfg = replace(HashGridField.presets["tiny"], steps=3)
+    field = HashGridField.create(no_depth, cfg, torch.device("cpu"), seed=0)
     assert field.grid is None and field.fine is not None
     assert (field.config.n_coarse, field.config.n_fine) == (cfg.fallback_coarse, cfg.fallback_fine)
     stats = field.fit(no_depth, _train_labels(scene), progress=False)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from semal_plugin.datasets import load_scene
+from semal_plugin.scene import load_scene
 from semal_plugin.errors import InputError
 from semal_plugin.field import get_adapter
-from semal_plugin.rays import frame_rays, to_tensors
+from semal_plugin.geometry.rays import frame_rays, to_tensors
 
 
 @pytest.mark.parametrize(
@@ -21,8 +21,8 @@ def test_onnx_render_matches_torch(tiny_scene_dir, tmp_path, model, options):
     scene = load_scene("replica", tiny_scene_dir)
     cls = get_adapter(model)
     # fp32 on both sides: bf16 autocast (mixed_precision="auto") would differ by its rounding, not by the export
-    cfg = dataclasses.replace(cls.preset_config("tiny"), steps=20, mixed_precision="off", **options)
-    field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=cfg)
+    cfg = dataclasses.replace(cls.preset("tiny"), steps=20, mixed_precision="off", **options)
+    field = cls.create(scene, cfg, torch.device("cpu"), 0)
     field.fit(scene, scene.labels[scene.train_ids].astype(np.int64), progress=False)
     path = tmp_path / "field.onnx"
     field.export_onnx(path)
@@ -47,7 +47,7 @@ def test_onnx_field_refuses_training_and_bad_files(tiny_scene_dir, tmp_path):
     with pytest.raises(InputError, match="broken.onnx"):
         cls.load(bad, torch.device("cpu"))
     with pytest.raises(InputError, match="trained elsewhere"):
-        cls.create(load_scene("replica", tiny_scene_dir), "fast", torch.device("cpu"), 0)
+        cls.create(load_scene("replica", tiny_scene_dir), None, torch.device("cpu"), 0)
 
 
 def test_onnx_field_saves_and_rejects_malformed_metadata(tiny_scene_dir, tmp_path):
@@ -55,7 +55,7 @@ def test_onnx_field_saves_and_rejects_malformed_metadata(tiny_scene_dir, tmp_pat
 
     scene = load_scene("replica", tiny_scene_dir)
     cls = get_adapter("semantic_nerf")
-    field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=dataclasses.replace(cls.preset_config("tiny"), steps=2))
+    field = cls.create(scene, dataclasses.replace(cls.preset("tiny"), steps=2), torch.device("cpu"), 0)
     field.export_onnx(tmp_path / "field.onnx")
     onnx_cls = get_adapter("onnx")
     loaded = onnx_cls.load(tmp_path / "field.onnx", torch.device("cpu"))

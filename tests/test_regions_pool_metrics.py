@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from semal_plugin.errors import InputError
-from semal_plugin.metrics import compute_metrics, confusion_matrix
-from semal_plugin.oracle import GroundTruthOracle
-from semal_plugin.pool import LabelledPool
-from semal_plugin.regions import Regions, SeedsParams, cached_regions, image_regions, seeds_superpixels, superpixel_regions
-from semal_plugin.stats import sample_region_pixels
+from semal_plugin.loop.metrics import compute_metrics, confusion_matrix
+from semal_plugin.loop.oracle import GroundTruthOracle
+from semal_plugin.loop.pool import LabelledPool
+from semal_plugin.loop.regions import Regions, SeedsParams, cached_regions, image_regions, seeds_superpixels, superpixel_regions
+from semal_plugin.loop.stats import sample_region_pixels
 
 
 def _images(n=3, h=120, w=160, seed=0):

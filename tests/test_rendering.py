@@ -1,11 +1,11 @@
-"""Volume-rendering helpers: known answers and brute-force references (semal_plugin.rendering)."""
+"""Volume-rendering helpers: known answers and brute-force references (semal_plugin.field.sampling, .occupancy)."""
 
 import numpy as np
 import pytest
 import torch
 
-from semal_plugin.rendering import (
-    OccupancyGrid,
+from semal_plugin.field.occupancy import OccupancyGrid
+from semal_plugin.field.sampling import (
     alpha_weights,
     composite,
     render_depth,

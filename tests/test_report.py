@@ -5,7 +5,7 @@ import pytest
 from rich.console import Console
 
 from semal_plugin.errors import InputError
-from semal_plugin.report import RunResult, fraction_to_reach, load_results, rich_table, write_report
+from semal_plugin.experiments.report import RunResult, fraction_to_reach, load_results, rich_table, write_report
 
 FRACTIONS = [0.05, 0.10, 0.15, 0.20]
 

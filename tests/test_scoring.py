@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from semal_plugin.datasets import load_scene
+from semal_plugin.scene import load_scene
 from semal_plugin.field import get_adapter
-from semal_plugin.regions import SeedsParams, superpixel_regions
-from semal_plugin.scoring import pixel_entropy, score_pool
+from semal_plugin.loop.regions import SeedsParams, superpixel_regions
+from semal_plugin.loop.scoring import pixel_entropy, score_pool
 
 NEEDS = frozenset({"entropy", "features", "centroids"})
 
@@ -18,7 +18,7 @@ NEEDS = frozenset({"entropy", "features", "centroids"})
 def scored(tiny_scene_dir):
     scene = load_scene("replica", tiny_scene_dir)
     cls = get_adapter("semantic_nerf")
-    field = cls.create(scene, "tiny", torch.device("cpu"), 0, config=dataclasses.replace(cls.preset_config("tiny"), steps=60))
+    field = cls.create(scene, dataclasses.replace(cls.preset("tiny"), steps=60), torch.device("cpu"), 0)
     labels = scene.labels[scene.train_ids].astype(np.int64)
     labels[:, :, scene.image_size[0] // 2 :] = -1  # half the image labelled: entropy varies over the pool
     field.fit(scene, labels, progress=False)

@@ -9,13 +9,13 @@ import torch
 from torch import nn
 
 from semal_plugin.adapters.semantic_nerf import SemanticNeRF, SemanticNeRFNet, positional_encoding
-from semal_plugin.datasets.synthetic import synthetic_scene
+from semal_plugin.scene.synthetic import synthetic_scene
 from semal_plugin.field import get_adapter
-from semal_plugin.metrics import compute_metrics
-from semal_plugin.volumetric import activate_density
+from semal_plugin.loop.metrics import compute_metrics
+from semal_plugin.field.renderer import activate_density
 
 CPU = torch.device("cpu")
-PAPER = SemanticNeRF.preset_configs["paper"]
+PAPER = SemanticNeRF.presets["paper"]
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -34,7 +34,7 @@ def scene(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def trained(scene):
-    field = SemanticNeRF.create(scene, "tiny", CPU, seed=0)
+    field = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=0)
     stats = field.fit(scene, scene.labels[scene.train_ids], progress=False)
     return field, stats
 
@@ -45,7 +45,7 @@ def _predict(field, scene, frames):
 
 def test_registered_under_its_name():
     assert get_adapter("semantic_nerf") is SemanticNeRF
-    assert SemanticNeRF.presets == ("tiny", "fast", "paper")
+    assert tuple(SemanticNeRF.presets) == ("tiny", "fast", "paper")
 
 
 def test_paper_preset_is_the_reference_configuration():
@@ -77,7 +77,7 @@ def test_paper_network_parameter_count_and_shapes():
 
 
 def test_paper_field_has_separate_coarse_and_fine_networks_and_the_lr_schedule(scene):
-    field = SemanticNeRF.create(scene, "paper", CPU, seed=0)
+    field = SemanticNeRF.create(scene, SemanticNeRF.preset("paper"), CPU, seed=0)
     assert field.fine is not None and field.grid is None
     assert not any(p is q for p in field.coarse.parameters() for q in field.fine.parameters())
     assert [p.shape for p in field.coarse.parameters()] == [p.shape for p in field.fine.parameters()]
@@ -116,7 +116,7 @@ def test_per_ray_view_branch_equals_the_concatenated_reference():
 
 def test_paper_path_trains_and_renders_with_importance_sampling(scene):
     cfg = replace(PAPER, steps=3, rays_per_step=64, width=32, rgb_width=16, semantic_width=16, n_coarse=16, n_fine=16)
-    field = SemanticNeRF.create(scene, "paper", CPU, seed=0, config=cfg)
+    field = SemanticNeRF.create(scene, cfg, CPU, seed=0)
     stats = field.fit(scene, scene.labels[scene.train_ids], progress=False)
     assert stats.steps == 3 and np.isfinite(stats.final_loss) and stats.samples_per_ray == 16 + 32
     out = field.render_pixels(scene, 0, np.array([0, 10, 47]), np.array([0, 20, 35]))
@@ -126,10 +126,10 @@ def test_paper_path_trains_and_renders_with_importance_sampling(scene):
 
 def test_tiny_preset_learns_held_out_semantics(scene, trained):
     field, stats = trained
-    assert stats.steps == SemanticNeRF.preset_configs["tiny"].steps and np.isfinite(stats.final_loss)
+    assert stats.steps == SemanticNeRF.presets["tiny"].steps and np.isfinite(stats.final_loss)
     test = scene.test_ids
     gt = scene.labels[test]
-    untrained = SemanticNeRF.create(scene, "tiny", CPU, seed=0)
+    untrained = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=0)
     m0 = compute_metrics(gt, _predict(untrained, scene, test), scene.num_classes)
     m = compute_metrics(gt, _predict(field, scene, test), scene.num_classes)
     # Chance is a few percent mIoU with 25 classes; the big classes alone make it clearly better.
@@ -144,8 +144,8 @@ def test_labels_on_the_left_half_carry_over_to_the_right_half(scene):
     labels = scene.labels[scene.train_ids].copy()
     w = labels.shape[2]
     labels[:, :, w // 2 :] = -1
-    field = SemanticNeRF.create(scene, "tiny", CPU, seed=1)
-    untrained = SemanticNeRF.create(scene, "tiny", CPU, seed=1)
+    field = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=1)
+    untrained = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=1)
     field.fit(scene, labels, progress=False)
     gt = scene.labels[scene.train_ids][:, :, w // 2 :]
     acc0 = compute_metrics(gt, _predict(untrained, scene, scene.train_ids)[:, :, w // 2 :], scene.num_classes).accuracy
@@ -165,9 +165,9 @@ def test_save_load_renders_identically(scene, trained, tmp_path):
 
 
 def test_same_seed_same_weights_and_fit_continues(scene):
-    cfg = replace(SemanticNeRF.preset_configs["tiny"], steps=15)
+    cfg = replace(SemanticNeRF.presets["tiny"], steps=15)
     labels = scene.labels[scene.train_ids]
-    fields = [SemanticNeRF.create(scene, "tiny", CPU, seed=s, config=cfg) for s in (3, 3, 4)]
+    fields = [SemanticNeRF.create(scene, cfg, CPU, seed=s) for s in (3, 3, 4)]
     for f in fields:
         f.fit(scene, labels, progress=False)
     sd = [f.coarse.state_dict() for f in fields]
@@ -204,10 +204,10 @@ def test_onnx_export_matches_torch(scene, trained, tmp_path):
 
 
 def test_chunked_training_step_equals_the_whole_batch(scene):
-    cfg = replace(SemanticNeRF.preset_configs["tiny"], steps=3, mixed_precision="off")
+    cfg = replace(SemanticNeRF.presets["tiny"], steps=3, mixed_precision="off")
     labels = scene.labels[scene.train_ids]
-    whole = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_samples=1 << 30))
-    chunked = SemanticNeRF.create(scene, "tiny", CPU, seed=5, config=replace(cfg, train_chunk_samples=600))  # 100 rays
+    whole = SemanticNeRF.create(scene, replace(cfg, train_chunk_samples=1 << 30), CPU, seed=5)
+    chunked = SemanticNeRF.create(scene, replace(cfg, train_chunk_samples=600), CPU, seed=5)  # 100 rays
     a = whole.fit(scene, labels, progress=False)
     b = chunked.fit(scene, labels, progress=False)
     assert a.final_loss == pytest.approx(b.final_loss, rel=1e-5)

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from semal_plugin.stats import PoolStats, ViewStats
-from semal_plugin.strategies.base import available_strategies, get_strategy
+from semal_plugin.loop.stats import PoolStats, ViewStats
+from semal_plugin.plugins import STRATEGY_GROUP, available
+from semal_plugin.strategies.base import get_strategy
 from semal_plugin.strategies.coreset import CoreSetStrategy
 from semal_plugin.strategies.entropy import EntropyStrategy
 from semal_plugin.strategies.greedy import GreedySpace, farthest_first
@@ -259,7 +260,7 @@ def test_greedy_kernel_requires_a_centre():
         farthest_first(space, np.array([], dtype=int), np.arange(3), 2)
 
 
-ALL = sorted(available_strategies())
+ALL = sorted(available(STRATEGY_GROUP))
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -390,7 +391,7 @@ def test_viewal_missing_views_is_a_clear_error():
 
 
 def test_bench_select_on_small_pools():
-    from semal_plugin.bench_select import bench_select, bench_select_scaling, synthetic_pool
+    from semal_plugin.tools.bench_select import bench_select, bench_select_scaling, synthetic_pool
 
     r = bench_select("maxmin", 3000, 150, repeats=1)
     assert set(r) == {"strategy", "regions", "k", "seconds", "feature_dim"}

@@ -8,10 +8,10 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from semal_plugin.datasets import load_replica, load_scene
-from semal_plugin.datasets.synthetic import CLASSES, build_room, generate_synthetic, synthetic_scene
 from semal_plugin.errors import InputError
-from semal_plugin.rays import frame_rays
+from semal_plugin.geometry.rays import frame_rays
+from semal_plugin.scene import load_replica, load_scene
+from semal_plugin.scene.synthetic import CLASSES, build_room, generate_synthetic, synthetic_scene
 
 SIZE = dict(width=48, height=36, num_frames=20)
 

@@ -7,7 +7,9 @@ import pytest
 import scipy.sparse as sp
 import torch
 
-from semal_plugin.views import backproject, compute_view_stats, match_pixels, project
+from semal_plugin.geometry.projection import backproject_depth as backproject
+from semal_plugin.geometry.projection import match_pixels, project
+from semal_plugin.loop.view_stats import compute_view_stats
 
 W, H, F, Z0 = 16, 12, 20.0, 4.0  # image size, focal length, plane depth (world z = Z0)
 SHIFT = 2  # pixels: camera 1 sits at x = SHIFT * Z0 / F, so the plane moves by exactly 2 pixels

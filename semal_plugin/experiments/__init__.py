@@ -1,0 +1,1 @@
+"""The paper's experiments: sweeps of strategies x seeds (x granularities) and their report."""

@@ -1,0 +1,122 @@
+"""The paper's experiments as one sweep: strategies x seeds (x granularities) on one scene.
+
+Each run is an independent, picklable RunConfig handed to an executor (in-process, or a local
+process pool with `workers > 1`), so a sweep can go to a distributed engine unchanged. Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
+the round-0 pool by construction (it depends only on the seed); the first finished round 0 of a
+seed is also reused by the others (same pool, same training seed: the same field).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..atomic import atomic_write_json
+from ..errors import InputError
+from ..loop.config import Granularity, RunConfig
+from ..loop.controller import run
+from ..loop.rundir import RunDir
+from ..strategies.base import get_strategy
+
+
+@dataclass
+class SweepConfig(RunConfig):
+    """A RunConfig for every run of the sweep, and what the sweep varies: strategies x seeds x
+    granularities (the inherited `strategy`, `seed` and `granularity` are set per run)."""
+
+    strategies: list[str] = field(default_factory=lambda: ["random", "entropy", "coreset", "viewal", "maxmin"])
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    granularities: list[Granularity] = field(default_factory=lambda: ["superpixel"])
+    output: Path = Path("runs/compare")
+    """sweep directory: runs/<granularity>-<strategy>-seed<seed>/ and the report files"""
+    workers: int = 1
+    """runs in parallel (local processes); 1 runs in this process"""
+
+    def base(self) -> RunConfig:
+        """The run config the sweep's runs share."""
+        return RunConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(RunConfig)})
+
+    def validate(self) -> None:
+        """Every name and value checked before anything is trained or written."""
+        for what, values in (("--strategies", self.strategies), ("--seeds", self.seeds), ("--granularities", self.granularities)):
+            if not values:
+                raise InputError(f"{what} needs at least one value")
+            if len(set(values)) != len(values):
+                raise InputError(f"{what} lists a value twice: {' '.join(map(str, values))}")
+        for name in self.strategies:
+            get_strategy(name)
+        if self.workers < 1:
+            raise InputError(f"--workers must be at least 1, got {self.workers}")
+
+
+def sweep_specs(base: RunConfig, strategies: list[str], seeds: list[int], granularities: list[str], out: Path) -> list[RunConfig]:
+    return [
+        dataclasses.replace(base, strategy=s, seed=seed, granularity=g, output=out / "runs" / f"{g}-{s}-seed{seed}")
+        for g in granularities
+        for seed in seeds
+        for s in strategies
+    ]
+
+
+def run_is_finished(config: RunConfig) -> bool:
+    m = RunDir(config.output).read_metrics()
+    return bool(m) and len(m["rounds"]) >= config.rounds
+
+
+def _same_run(a: RunConfig, b: RunConfig) -> bool:
+    keys = ("strategy", "output", "progress")
+    return {k: v for k, v in a.to_json().items() if k not in keys} == {k: v for k, v in b.to_json().items() if k not in keys}
+
+
+def share_round0(donor: RunConfig, target: RunConfig) -> None:
+    """Copy a finished round 0 (pool, field, metrics row) into a fresh run of the same seed."""
+    src, dst = RunDir(donor.output), RunDir(target.output)
+    if (dst.path / "config.json").exists() or not _same_run(donor, target):
+        return
+    m = src.read_metrics()
+    if not m or not m["rounds"] or not src.checkpoint(0).exists():
+        return
+    dst.round_dir(0).mkdir(parents=True, exist_ok=True)
+    for name in ("regions.npz", "initial.npy"):
+        shutil.copy2(src.path / name, dst.path / name)
+    shutil.copy2(src.checkpoint(0), dst.checkpoint(0))
+    row = dict(m["rounds"][0], score_seconds=0.0, select_seconds=0.0)
+    atomic_write_json(dst.path / "config.json", target.to_json())
+    atomic_write_json(dst.path / "metrics.json", {"dataset": m["dataset"], "rounds": [row], "round0_from": str(src.path)})
+
+
+def _run_one(config: RunConfig) -> Path:
+    if run_is_finished(config):
+        return config.output
+    return run(config, resume=(config.output / "config.json").exists())
+
+
+def run_sweep(specs: list[RunConfig], workers: int = 1) -> list[Path]:
+    specs = [s.resolved() for s in specs]
+    if workers <= 1:
+        done = []
+        for spec in specs:
+            for prev in done:
+                share_round0(prev, spec)
+            _run_one(spec)
+            done.append(spec)
+        return [s.output for s in specs]
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        return list(ex.map(_run_one, [dataclasses.replace(s, progress=False) for s in specs]))
+
+
+def compare(sweep: SweepConfig, console) -> dict:
+    """`semal-plugin compare`: the sweep, then curves.png, reduction.{md,json}, ablation/granularity tables."""
+    from .report import load_results, rich_table, write_report
+
+    sweep.validate()
+    out = Path(sweep.output)
+    specs = sweep_specs(sweep.base().resolved(), list(sweep.strategies), list(sweep.seeds), list(sweep.granularities), out)
+    dirs = run_sweep(specs, workers=sweep.workers)
+    reduction = write_report(load_results(dirs), out)
+    console.print(rich_table(reduction))
+    console.print(f"report in [bold]{out}[/]: curves.png, reduction.md, reduction.json")
+    return reduction

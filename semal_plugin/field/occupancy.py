@@ -1,0 +1,181 @@
+"""The occupancy grid of depth-guided sampling (a CPU departure of the presets, README "How the CPU
+presets depart from the paper")."""
+
+from __future__ import annotations
+
+import base64
+import json
+
+import numpy as np
+import torch
+
+
+class OccupancyGrid:
+    """A boolean voxel grid of where surfaces are, for depth-guided sampling.
+
+    Built once from back-projected sensor depth (`from_points`) and dilated, so every observed
+    surface sits inside an occupied shell a few voxels thick. `bands` finds, for each ray, the
+    t-intervals of the first occupied runs it meets; adapters place their samples there instead of
+    spreading them over near..far. Empty space is skipped with a Chebyshev distance field (voxels
+    to the nearest occupied one, from repeated 3x3x3 max-pooling, capped at `MAX_SKIP`): a step of
+    `distance - 1` voxels cannot enter an occupied voxel, so rays reach surfaces in a few steps.
+    """
+
+    MAX_SKIP = 16
+
+    def __init__(self, occupied: torch.Tensor, lo: torch.Tensor, voxel: float):
+        self.occupied = occupied  # [X, Y, Z] bool
+        self.lo = lo  # [3] world position of the grid corner
+        self.voxel = float(voxel)  # edge length of the cubic voxels, metres
+        self.distance = self._chebyshev_distance(occupied)  # [X*Y*Z] uint8, 0 = occupied
+
+    @classmethod
+    def _chebyshev_distance(cls, occupied: torch.Tensor) -> torch.Tensor:
+        reach = occupied.to(torch.float32)[None, None]
+        dist = torch.full(occupied.shape, cls.MAX_SKIP, dtype=torch.uint8, device=occupied.device)
+        dist[occupied] = 0
+        for k in range(1, cls.MAX_SKIP):
+            reach = torch.nn.functional.max_pool3d(reach, 3, stride=1, padding=1)
+            new = (reach[0, 0] > 0) & (dist == cls.MAX_SKIP)
+            if not new.any():
+                break
+            dist[new] = k
+        return dist.flatten()
+
+    @classmethod
+    def from_points(
+        cls, points: np.ndarray, resolution: int, dilation: int, margin: int = 2, device: torch.device | str = "cpu"
+    ) -> "OccupancyGrid":
+        """Voxelise points [P, 3]: `resolution` cells along the longest extent, cubic voxels,
+        `margin` empty cells of padding around the bounds, then dilate by `dilation` voxels."""
+        pts = torch.as_tensor(np.asarray(points, dtype=np.float32))
+        lo, hi = pts.min(0).values, pts.max(0).values
+        voxel = max(float((hi - lo).max()) / resolution, 1e-6)
+        lo = lo - margin * voxel
+        dims = torch.ceil((hi - lo) / voxel).long() + margin + 1
+        idx = ((pts - lo) / voxel).long()
+        idx = torch.minimum(idx.clamp(min=0), dims - 1)
+        occ = torch.zeros(tuple(dims.tolist()), dtype=torch.float32)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = 1.0
+        if dilation > 0:
+            k = 2 * dilation + 1
+            occ = torch.nn.functional.max_pool3d(occ[None, None], k, stride=1, padding=dilation)[0, 0]
+        return cls(occ.bool().to(device), lo.to(device), voxel)
+
+    def to(self, device: torch.device | str) -> "OccupancyGrid":
+        return OccupancyGrid(self.occupied.to(device), self.lo.to(device), self.voxel)
+
+    def state(self) -> dict:
+        """Plain tensors for a checkpoint (bits packed: 8 voxels a byte)."""
+        flat = self.occupied.flatten().cpu().numpy()
+        return {
+            "bits": torch.from_numpy(np.packbits(flat)),
+            "shape": list(self.occupied.shape),
+            "lo": self.lo.cpu(),
+            "voxel": self.voxel,
+        }
+
+    def to_json(self) -> str:
+        """state() as JSON (bits base64-encoded), for metadata such as an ONNX export's."""
+        g = self.state()
+        bits = base64.b64encode(g["bits"].numpy().tobytes()).decode("ascii")
+        return json.dumps({"bits": bits, "shape": g["shape"], "lo": g["lo"].tolist(), "voxel": g["voxel"]})
+
+    @classmethod
+    def from_json(cls, text: str, device: torch.device | str) -> "OccupancyGrid":
+        g = json.loads(text)
+        bits = torch.from_numpy(np.frombuffer(base64.b64decode(g["bits"]), np.uint8).copy())
+        return cls.from_state({"bits": bits, "shape": g["shape"], "lo": torch.tensor(g["lo"]), "voxel": g["voxel"]}, device)
+
+    @classmethod
+    def from_state(cls, state: dict, device: torch.device | str) -> "OccupancyGrid":
+        n = int(np.prod(state["shape"]))
+        flat = np.unpackbits(state["bits"].numpy(), count=n).astype(bool)
+        occ = torch.from_numpy(flat.reshape(state["shape"])).to(device)
+        return cls(occ, state["lo"].to(device), state["voxel"])
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        """[2, 3] world-space corners of the grid."""
+        dims = torch.tensor(self.occupied.shape, device=self.lo.device, dtype=self.lo.dtype)
+        return torch.stack([self.lo, self.lo + dims * self.voxel])
+
+    def bands(
+        self,
+        origins: torch.Tensor,
+        dirs: torch.Tensor,
+        near: float,
+        far: float,
+        runs: int = 1,
+        step: float = 0.5,
+        max_band: int = 16,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(t0, t1, hits): the first `runs` occupied runs along each ray, t0/t1 [R, runs], hits [R].
+
+        Near surfaces the grid is probed every `step` voxels (metric length), so an occupied shell
+        at least two probes thick along the ray is never skipped (a dilation of one voxel makes
+        every shell three voxels thick). A run ends at the first empty probe, at most `max_band`
+        probes past its entry (grazing rays), and starts one probe before the entry. Runs a ray
+        does not reach are empty intervals at the end of its last run. Where a ray meets nothing,
+        hits is 0 and its first interval is the whole (near, far). Later runs catch rays that only
+        graze an object's (dilated) silhouette before meeting the surface behind it.
+        """
+        dims = self.occupied.shape
+        a = (origins - self.lo) / self.voxel  # ray origin and direction in voxel units
+        b = dirs / self.voxel
+        # Slab intersection with the grid box [0, dims] gives each ray's span inside the grid.
+        top = torch.tensor(dims, device=a.device, dtype=a.dtype)
+        inv = 1.0 / torch.where(b.abs() < 1e-12, torch.full_like(b, 1e-12), b)
+        ta, tb = -a * inv, (top - a) * inv
+        t_in = torch.minimum(ta, tb).amax(-1).clamp(min=near)
+        t_out = torch.maximum(ta, tb).amin(-1).clamp(max=far)
+        dt = step / b.norm(dim=-1)  # t-increment of one probe
+        strides = torch.tensor([dims[1] * dims[2], dims[2], 1], device=a.device)
+        hi_idx = torch.tensor(dims, device=a.device) - 1
+
+        def cells(aa, bb, t):  # flat voxel index of the points a + t b (voxel units)
+            p = torch.addcmul(aa, t[:, None], bb).long()
+            return (torch.minimum(p.clamp_(min=0), hi_idx) * strides).sum(-1)
+
+        t0 = torch.empty(len(a), runs, device=a.device, dtype=a.dtype)
+        t1 = torch.empty_like(t0)
+        hits = torch.zeros(len(a), device=a.device, dtype=torch.long)
+        start = t_in.clone()
+        ids = torch.nonzero(t_in < t_out).squeeze(1)
+        for r in range(runs):
+            # Skip empty space: advance by the distance to the nearest occupied voxel minus one
+            # voxel. The rays still marching are kept compacted, so each pass costs what is left.
+            t = start.clone()
+            hit = torch.zeros_like(t_in, dtype=torch.bool)
+            A, B, T, V, TO = a[ids], b[ids], start[ids], dt[ids] / step, t_out[ids]  # V: t per voxel
+            while len(ids):
+                d = self.distance[cells(A, B, T)]
+                now = d == 0
+                hit_ids = ids[now]
+                hit[hit_ids] = True
+                t[hit_ids] = T[now]
+                T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * V
+                keep = torch.nonzero(~now & (T < TO)).squeeze(1)
+                ids, A, B, T, V, TO = ids[keep], A[keep], B[keep], T[keep], V[keep], TO[keep]
+            # End of the run: the first empty probe after the entry, at most max_band probes on.
+            rays = torch.nonzero(hit).squeeze(1)
+            k = torch.arange(1, max_band + 1, device=a.device, dtype=a.dtype)
+            tk = t[rays, None] + k * dt[rays, None]  # [H, K]
+            rep = rays.repeat_interleave(max_band)
+            occ = self.distance[cells(a[rep], b[rep], tk.flatten())].reshape(-1, max_band) == 0
+            occ &= tk < t_out[rays, None]
+            n_run = torch.cumprod(occ.to(torch.uint8), -1).sum(-1)  # occupied probes after the entry
+            end = torch.minimum(t[rays] + (n_run.to(a.dtype) + 1) * dt[rays], t_out[rays])
+            t0[:, r] = start  # no run: an empty interval where the last one ended
+            t1[:, r] = start
+            t0[rays, r] = torch.maximum(t[rays] - dt[rays], start[rays])
+            t1[rays, r] = end
+            hits += hit
+            start = t1[:, r].clone()
+            ids = rays[end < t_out[rays]]
+        miss = hits == 0
+        t0[miss, 0] = near
+        t1[miss, 0] = far
+        t0[miss, 1:] = far
+        t1[miss, 1:] = far
+        return t0, t1, hits

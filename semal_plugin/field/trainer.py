@@ -1,0 +1,203 @@
+"""Training of a `VolumetricField`: the training frames on the device, the ray sampler over them,
+the losses and the optimisation loop with its learning-rate schedule and progress bar.
+
+Faithful Semantic-NeRF behaviour is what the config defaults give (one random image per step,
+MSE on colour of every pass + 0.04 x cross-entropy on labelled rays, lr decayed by
+0.1^(step/250000)); the CPU departures are named VolumetricConfig options.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..geometry.rays import pixel_rays_torch
+from ..scene import Scene
+from .base import TrainStats
+from .occupancy import OccupancyGrid
+from .renderer import VolumetricConfig
+
+if TYPE_CHECKING:
+    from .volumetric import VolumetricField
+
+
+class Batch:
+    """One step's rays and targets (all tensors on the field's device)."""
+
+    __slots__ = ("origins", "dirs", "rgb", "labels", "depth", "band")
+
+    def __init__(self, origins, dirs, rgb, labels, depth, band):
+        self.origins, self.dirs, self.rgb, self.labels, self.depth = origins, dirs, rgb, labels, depth
+        self.band = band  # (t0, t1) per ray from the occupancy grid, or None
+
+
+class TrainingData:
+    """The training frames on the device, and the ray samplers over them."""
+
+    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None, runs: int):
+        ids = scene.train_ids
+        n, h, w = labels.shape
+        if n != len(ids) or (w, h) != scene.image_size:
+            raise ValueError(f"labels {labels.shape} do not match {len(ids)} training frames of {scene.image_size}")
+        self.n, self.h, self.w = n, h, w
+        self.images = torch.from_numpy(np.ascontiguousarray(scene.images[ids])).to(device).reshape(-1, 3)
+        self.labels = torch.from_numpy(labels.astype(np.int64)).to(device).reshape(-1)
+        self.depths = None
+        if scene.depths is not None:
+            self.depths = torch.from_numpy(scene.depths[ids].astype(np.float32)).to(device).reshape(-1)
+        self.K = torch.from_numpy(scene.intrinsics[ids].astype(np.float32)).to(device)
+        self.c2w = torch.from_numpy(scene.poses[ids].astype(np.float32)).to(device)
+        # Labelled pixels grouped by class, for labelled / class-balanced ray draws.
+        flat = torch.nonzero(self.labels >= 0).squeeze(1)
+        cls = self.labels[flat]
+        order = torch.argsort(cls, stable=True)
+        self.labelled = flat[order]
+        counts = torch.bincount(cls, minlength=1) if len(cls) else torch.zeros(1, dtype=torch.long, device=device)
+        self.class_counts = counts[counts > 0]
+        starts = torch.cumsum(counts, 0) - counts
+        self.class_starts = starts[counts > 0]
+        # Depth-guided sampling: the grid band of every training pixel, found once per fit.
+        self.band = None
+        if grid is not None:
+            all_px = torch.arange(n * h * w, device=device)
+            t0, t1 = [], []
+            for i in range(0, len(all_px), 1 << 16):
+                o, d = self.rays(all_px[i : i + (1 << 16)])
+                a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
+                t0.append(a)
+                t1.append(b)
+            self.band = torch.cat(t0), torch.cat(t1)
+
+    def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rays through flat pixel indices (frame * H * W + v * W + u)."""
+        f = flat // (self.h * self.w)
+        pix = flat % (self.h * self.w)
+        return pixel_rays_torch(self.K[f], self.c2w[f], pix % self.w, pix // self.w)
+
+    def sample(self, cfg: VolumetricConfig, gen: torch.Generator) -> Batch:
+        dev = self.labels.device
+        r = cfg.rays_per_step
+        n_lab = int(round(cfg.labelled_ray_fraction * r)) if len(self.labelled) else 0
+        n_any = r - n_lab
+        hw = self.h * self.w
+        if cfg.images_per_step > 0:
+            k = min(cfg.images_per_step, n_any) if n_any else 0
+            frames = torch.randint(self.n, (k,), generator=gen, device=dev)
+            frames = frames.repeat_interleave(-(-n_any // max(k, 1)))[:n_any]
+            flat = frames * hw + torch.randint(hw, (n_any,), generator=gen, device=dev)
+        else:
+            flat = torch.randint(self.n * hw, (n_any,), generator=gen, device=dev)
+        if n_lab:
+            if cfg.class_balanced:
+                c = torch.randint(len(self.class_counts), (n_lab,), generator=gen, device=dev)
+                u = torch.rand(n_lab, generator=gen, device=dev)
+                pos = self.class_starts[c] + (u * self.class_counts[c]).long().clamp(max=self.class_counts[c] - 1)
+            else:
+                pos = torch.randint(len(self.labelled), (n_lab,), generator=gen, device=dev)
+            flat = torch.cat([flat, self.labelled[pos]])
+        o, d = self.rays(flat)
+        depth = self.depths[flat] if self.depths is not None else None
+        band = (self.band[0][flat], self.band[1][flat]) if self.band is not None else None
+        return Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth, band)
+
+
+def chunk_loss(cfg: VolumetricConfig, passes: list[dict], batch: Batch, rows: slice, counts: tuple) -> torch.Tensor:
+    """The step's loss restricted to batch rays `rows`, normalised by whole-batch counts
+    (rays, labelled rays, rays with depth), so that chunk losses add up to the batch loss."""
+    n_rays, n_lab, n_depth = counts
+    lab = batch.labels[rows]
+    loss = torch.zeros((), device=batch.rgb.device)
+    for p in passes:
+        loss = loss + F.mse_loss(p["rgb"], batch.rgb[rows], reduction="sum") / (3 * n_rays)
+        if cfg.semantic_weight > 0:
+            ce = F.cross_entropy(p["logits"], lab, ignore_index=-1, reduction="sum") / n_lab
+            loss = loss + cfg.semantic_weight * ce
+        if cfg.depth_weight > 0 and batch.depth is not None:
+            d = batch.depth[rows]
+            err = (p["depth"] - d).abs() * (d > 0)
+            loss = loss + cfg.depth_weight * err.sum() / n_depth
+    return loss
+
+
+def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
+    """Forward and backward of one batch in ray chunks (field.train_chunk_samples) whose gradients
+    accumulate: the same loss and gradient as the whole batch at once, in less memory. Returns the
+    (detached) batch loss."""
+    n = len(batch.rgb)
+    counts = (
+        n,
+        (batch.labels >= 0).sum().clamp(min=1),
+        (batch.depth > 0).sum().clamp(min=1) if batch.depth is not None else 1,
+    )
+    per_chunk = field.train_chunk_samples
+    chunk = max(1, per_chunk // field.samples_per_ray) if per_chunk else n
+    total = torch.zeros((), device=field.device)
+    for i in range(0, n, chunk):
+        rows = slice(i, i + chunk)
+        band = (batch.band[0][rows], batch.band[1][rows]) if batch.band is not None else None
+        passes = field.passes(batch.origins[rows], batch.dirs[rows], train=True, band=band)
+        loss = chunk_loss(field.config, passes, batch, rows, counts)
+        loss.backward()
+        total += loss.detach()
+    return total
+
+
+def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
+    """`steps` optimisation steps of `field`; TrainStats.rays_per_s counts these steps only."""
+    cfg = field.config
+    opt = field.optimizer()
+    for n in field.networks.values():
+        n.train()
+    t_start = time.perf_counter()
+    loss_value = float("nan")
+    bar = _progress(progress)
+    task = bar.add_task(f"training {field.name}", total=steps, loss=float("nan"), rays=0.0) if bar else None
+    try:
+        for i in range(steps):
+            lr = field.lr_at(field.step)
+            for g in opt.param_groups:
+                g["lr"] = lr * g.get("lr_scale", 1.0)
+            opt.zero_grad(set_to_none=True)
+            loss = train_step(field, data.sample(cfg, field._gen))
+            opt.step()
+            field.step += 1
+            if bar is not None and (i % 10 == 9 or i == steps - 1):
+                loss_value = float(loss)
+                bar.update(task, completed=i + 1, loss=loss_value, rays=(i + 1) * cfg.rays_per_step / (time.perf_counter() - t_start))
+        if steps:
+            loss_value = float(loss)
+    finally:
+        if bar is not None:
+            bar.stop()
+        for n in field.networks.values():
+            n.eval()
+    seconds = time.perf_counter() - t_start
+    return TrainStats(
+        steps=steps,
+        seconds=seconds,
+        rays_per_s=steps * cfg.rays_per_step / seconds if seconds > 0 else 0.0,
+        samples_per_ray=float(field.samples_per_ray),
+        final_loss=loss_value,
+    )
+
+
+def _progress(enabled: bool):
+    if not enabled:
+        return None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TextColumn("loss {task.fields[loss]:.4f}"),
+        TextColumn("{task.fields[rays]:,.0f} rays/s"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    bar.start()
+    return bar

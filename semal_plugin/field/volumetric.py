@@ -1,0 +1,147 @@
+"""`VolumetricField`: a trainable point network + NeRF volume rendering, the base of the built-in
+adapters. An adapter of this kind writes only its network and its presets:
+
+    @dataclass(frozen=True)
+    class MyConfig(VolumetricConfig):          # network options; inherit sampling/training ones
+        width: int = 64
+
+    class MyField(VolumetricField):
+        name = "my_field"
+        config_class = MyConfig
+        presets = {"tiny": MyConfig(steps=200, image_width=80), "fast": MyConfig(...)}
+
+        def build_network(self) -> nn.Module:  # called once per network (coarse, and fine if any)
+            return MyNet(self.config, self.num_classes, self.bounds)
+
+`create(scene, config, device, seed)` takes a config instance: a preset (`MyField.preset("fast")`)
+or any variation of it (`dataclasses.replace(MyField.preset("fast"), steps=10)`). The network
+contract is `semal_plugin.field.renderer`'s; `self.bounds` ([2,3] world box) is known before
+`build_network` runs. Optional hook: `make_optimizer(params)` (default: Adam at config.lr; a
+param group may carry "lr_scale", which the lr schedule multiplies in).
+
+The parts: rendering (field/renderer.py), training (field/trainer.py: seeded ray sampling, losses,
+schedule, progress), files (field/checkpoint.py: checkpoints and ONNX export).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from abc import abstractmethod
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..scene import Scene
+from .base import TrainStats
+from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
+from .occupancy import OccupancyGrid
+from .renderer import VolumetricConfig, VolumetricRenderer, scene_bounds, scene_points
+from .trainer import TrainingData, train_steps
+
+
+class VolumetricField(VolumetricRenderer):
+    """A VolumetricRenderer that trains (see the module docstring)."""
+
+    def __init__(
+        self,
+        config: VolumetricConfig,
+        num_classes: int,
+        near: float,
+        far: float,
+        bounds: np.ndarray,
+        grid: OccupancyGrid | None,
+        device: torch.device,
+        seed: int,
+    ):
+        self.config = config
+        self.num_classes = int(num_classes)
+        self.bounds = torch.as_tensor(np.asarray(bounds, dtype=np.float32))  # build_network may read these
+        # Weights from a private, seeded RNG on the CPU: the same seed gives the same field anywhere.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            coarse = self.build_network()
+            fine = self.build_network() if config.n_fine > 0 else None
+        super().__init__(config, num_classes, near, far, bounds, grid, device, coarse, fine, seed)
+        self.step = 0
+        self._optimizer: torch.optim.Optimizer | None = None
+
+    @abstractmethod
+    def build_network(self) -> nn.Module:
+        """A new point network (the contract is in semal_plugin.field.renderer)."""
+
+    def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
+        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults); the fused
+        kernel where this torch has it for the device (one kernel instead of ~10 per tensor)."""
+        try:
+            return torch.optim.Adam(params, lr=self.config.lr, fused=True)
+        except (RuntimeError, TypeError, ValueError):
+            return torch.optim.Adam(params, lr=self.config.lr)
+
+    def optimizer(self) -> torch.optim.Optimizer:
+        if self._optimizer is None:
+            self._optimizer = self.make_optimizer([p for n in self.networks.values() for p in n.parameters()])
+        return self._optimizer
+
+    @classmethod
+    def create(cls, scene: Scene, config: VolumetricConfig, device: torch.device, seed: int) -> "VolumetricField":
+        points = scene_points(scene, scene.train_ids)
+        grid = None
+        if config.depth_guided and points is not None:
+            grid = OccupancyGrid.from_points(points, config.grid_resolution, config.grid_dilation)
+        elif config.depth_guided:
+            warnings.warn(
+                f"scene '{scene.name}' has no sensor depth: depth-guided sampling falls back to "
+                f"{config.n_coarse} stratified samples over near..far, expect a poor field",
+                stacklevel=2,
+            )
+        bounds = scene_bounds(scene, scene.train_ids, points)
+        return cls(config, scene.num_classes, scene.near, scene.far, bounds, grid, torch.device(device), seed)
+
+    # ----- training ----------------------------------------------------------------------------
+    @property
+    def train_chunk_samples(self) -> int:
+        """Point-network evaluations per training chunk; 0 = the whole batch. Auto on the CPU: 2^14,
+        measured fastest for the paper preset (README, "Measured on a 2-core CPU")."""
+        return self.config.train_chunk_samples or (1 << 14 if self._device.type == "cpu" else 0)
+
+    def lr_at(self, step: int) -> float:
+        """Semantic-NeRF's schedule: lr * decay_rate ** (step / decay_steps)."""
+        return self.config.lr * self.config.lr_decay_rate ** (step / self.config.lr_decay_steps)
+
+    def prepare_training(self, scene: Scene, labels: np.ndarray) -> TrainingData:
+        """The training frames on the device (and their grid bands): fit's setup, split out so that
+        `bench train` can time the steps alone."""
+        return TrainingData(scene, np.asarray(labels), self._device, self.grid, self.config.grid_runs)
+
+    def train_steps(self, data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
+        return train_steps(self, data, steps, progress)
+
+    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+        t_start = time.perf_counter()
+        stats = self.train_steps(self.prepare_training(scene, labels), self.config.steps, progress)
+        stats.seconds = time.perf_counter() - t_start
+        return stats
+
+    # ----- files -------------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        save_checkpoint(self, path)
+
+    @classmethod
+    def load(cls, path: Path, device: torch.device) -> "VolumetricField":
+        state = read_checkpoint(path, cls.name)
+        cfg = config_from_dict(cls.config_class, state["config"])
+        grid = OccupancyGrid.from_state(state["grid"], "cpu") if state["grid"] is not None else None
+        field = cls(cfg, state["num_classes"], state["near"], state["far"], state["bounds"].numpy(), grid, torch.device(device), state["seed"])
+        for k, net in field.networks.items():
+            net.load_state_dict(state["networks"][k])
+            net.eval()
+        field.step = int(state["step"])
+        field._gen.manual_seed(field.seed + field.step)
+        return field
+
+    def export_onnx(self, path: Path) -> None:
+        """Write the field as ONNX for the `onnx` adapter (semal_plugin.field.checkpoint)."""
+        export_onnx(self, path)

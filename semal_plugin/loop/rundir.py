@@ -1,0 +1,150 @@
+"""The run directory: the one place that knows its layout. Every file is written atomically
+(semal_plugin.atomic) and nothing already there is removed:
+
+    config.json                  the resolved RunConfig (model config included)
+    metrics.json                 {"dataset": {...}, "rounds": [{"round", "labelled_regions",
+                                 "labelled_fraction", "miou", "per_class_iou", "accuracy", "psnr",
+                                 "train_seconds", "score_seconds", "select_seconds"}, ...]}
+    regions.npz                  the region partition of the training frames (loop.regions)
+    initial.npy                  the random round-0 pool (region ids)
+    pool.npz                     round in which each region was labelled (-1 = unlabelled)
+    rounds/<k>/field.ckpt        the field trained on the pool of round k
+    rounds/<k>/selected.npy      region ids chosen with that field for round k+1 (absent in the last)
+
+The pool of round k is initial.npy plus rounds/<j>/selected.npy for j < k, so a run that stopped
+anywhere resumes exactly (`--resume DIR`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_save_npy, atomic_write, atomic_write_json
+from ..errors import InputError
+from ..field import FieldModel, get_adapter, resolve_device
+from ..scene import Scene
+from .config import RunConfig, working_scene
+from .pool import LabelledPool
+from .regions import Regions
+
+
+class RunDir:
+    """Reads and writes one run directory (layout in the module docstring)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    @property
+    def config_path(self) -> Path:
+        return self.path / "config.json"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / "metrics.json"
+
+    @property
+    def regions_path(self) -> Path:
+        return self.path / "regions.npz"
+
+    @property
+    def initial_path(self) -> Path:
+        return self.path / "initial.npy"
+
+    @property
+    def pool_path(self) -> Path:
+        return self.path / "pool.npz"
+
+    def round_dir(self, k: int) -> Path:
+        return self.path / "rounds" / str(k)
+
+    def checkpoint(self, k: int) -> Path:
+        return self.round_dir(k) / "field.ckpt"
+
+    def selected_path(self, k: int) -> Path:
+        return self.round_dir(k) / "selected.npy"
+
+    def read_config(self) -> RunConfig:
+        p = self.config_path
+        try:
+            d = json.loads(p.read_text())
+            if isinstance(d, dict) and "model_config" not in d:
+                d = self._upgrade(d)
+            return RunConfig.from_json(d).resolved()
+        except FileNotFoundError:
+            raise InputError(f"{p}: no run here (config.json is missing)") from None
+        except (json.JSONDecodeError, TypeError, ValueError) as e:
+            raise InputError(f"{p}: not a valid run config ({e})") from None
+
+    def _upgrade(self, d: dict) -> dict:
+        """A config.json written before run configs embedded the model config: the preset's
+        config at the working width the run used (its regions' width), as that run resolved it."""
+        cfg = get_adapter(d.get("model", RunConfig.model)).preset(d.get("preset", RunConfig.preset))
+        width = Regions.load(self.regions_path).maps.shape[2]
+        legacy = {k: v for k, v in d.items() if k != "downscale"}
+        return legacy | {"model_config": dataclasses.asdict(dataclasses.replace(cfg, image_width=int(width)))}
+
+    def write_config(self, config: RunConfig) -> None:
+        atomic_write_json(self.config_path, config.to_json())
+
+    def read_metrics(self) -> dict | None:
+        p = self.metrics_path
+        if not p.exists():
+            return None
+        try:
+            return json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError(f"{p}: not valid JSON ({e})") from None
+
+    def write_metrics(self, metrics: dict) -> None:
+        atomic_write_json(self.metrics_path, metrics)
+
+    def save_ids(self, path: Path, ids: np.ndarray) -> None:
+        atomic_save_npy(path, np.asarray(ids, np.int64))
+
+    def load_ids(self, path: Path) -> np.ndarray:
+        try:
+            return np.load(path).astype(np.int64)
+        except (OSError, ValueError) as e:
+            raise InputError(f"{path}: not a readable selection file ({e})") from None
+
+    def save_field(self, field: FieldModel, k: int) -> None:
+        """Round k's checkpoint through a temporary name (any adapter's `save`)."""
+        atomic_write(self.checkpoint(k), field.save)
+
+
+@dataclass
+class OpenRun:
+    """A run directory opened for reading (export, view, report)."""
+
+    run: RunDir
+    config: RunConfig
+    scene: Scene
+    regions: Regions
+    pool_round_of: np.ndarray
+    device: str = "auto"
+
+    def field(self, k: int) -> FieldModel:
+        ckpt = self.run.checkpoint(k)
+        if not ckpt.exists():
+            raise InputError(f"{ckpt}: round {k} has no trained field")
+        return get_adapter(self.config.model).load(ckpt, resolve_device(self.device))
+
+    def selected(self, k: int) -> np.ndarray:
+        p = self.run.selected_path(k)
+        if not p.exists():
+            raise InputError(f"{p}: round {k} made no selection")
+        return self.run.load_ids(p)
+
+
+def open_run(path: Path, device: str = "auto") -> OpenRun:
+    """Open a run for reading; fields load on `device` (a CUDA-trained run opens on a CPU machine)."""
+    run = RunDir(path)
+    config = run.read_config()
+    regions = Regions.load(run.regions_path)
+    pool = LabelledPool.load(run.pool_path)
+    return OpenRun(run, config, working_scene(config), regions, pool.round_of, device)

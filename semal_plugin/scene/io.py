@@ -1,0 +1,147 @@
+"""Helpers the scene loaders share: threaded decoding, image reading with clear errors, integer
+frame sorting, the every-k split, the raw-id remap and class-name files."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import TypeVar
+
+import cv2
+import numpy as np
+
+from ..errors import InputError
+from .scene import VOID
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+
+def cache_root() -> Path:
+    """Where semal-plugin caches what it computes once (the built-in rooms, SEEDS regions):
+    $SEMAL_PLUGIN_CACHE, or ~/.cache/semal-plugin."""
+    root = os.environ.get("SEMAL_PLUGIN_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "semal-plugin"
+
+
+def parallel_map(fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
+    """Decode files on a few threads (cv2 releases the GIL); exceptions propagate in order."""
+    items = list(items)
+    if len(items) < 4:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return list(pool.map(fn, items))
+
+
+def read_image(path: Path, flags: int) -> np.ndarray:
+    """cv2.imdecode of `path` with `flags`; InputError naming the file when missing or undecodable."""
+    if not path.is_file():
+        raise InputError(f"{path}: file not found.")
+    data = np.fromfile(path, dtype=np.uint8)  # fromfile + imdecode also handles non-ASCII paths
+    image = cv2.imdecode(data, flags) if data.size else None
+    if image is None:
+        raise InputError(f"{path}: cannot decode the image (corrupt or not an image file).")
+    return image
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """[H, W, 3] uint8 RGB (alpha dropped, 16-bit scaled down, grey expanded)."""
+    image = read_image(path, cv2.IMREAD_UNCHANGED)
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    if image.dtype != np.uint8:
+        raise InputError(f"{path}: colour images must be 8 or 16 bit, got {image.dtype}.")
+    if image.ndim == 2:
+        return np.repeat(image[..., None], 3, axis=2)
+    if image.shape[2] == 4:
+        image = image[..., :3]
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_single(path: Path, what: str) -> np.ndarray:
+    """A single-channel 8- or 16-bit PNG (labels, depth) read unchanged."""
+    image = read_image(path, cv2.IMREAD_UNCHANGED)
+    if image.ndim != 2 or image.dtype not in (np.uint8, np.uint16):
+        raise InputError(
+            f"{path}: {what} must be a single-channel 8- or 16-bit image, got shape {image.shape} {image.dtype}."
+        )
+    return image
+
+
+def frame_number(name: str, pattern: re.Pattern[str]) -> int | None:
+    m = pattern.fullmatch(name)
+    return int(m.group(1)) if m else None
+
+
+def natural_key(text: str) -> tuple:
+    """Sort key that orders embedded integers numerically ("frame_2" < "frame_10")."""
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
+
+
+def split_every(n: int, train_stride: int, test_offset: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Semantic-NeRF's split: train = positions 0, s, 2s, ...; test = train + offset where that
+    frame exists. `test_offset=None` gives no test frames."""
+    if train_stride < 1:
+        raise InputError(f"train_stride must be at least 1, got {train_stride}.")
+    train = np.arange(0, n, train_stride)
+    if test_offset is None:
+        return train, np.zeros(0, dtype=np.int64)
+    if test_offset % train_stride == 0:
+        raise InputError(
+            f"test_offset {test_offset} is a multiple of train_stride {train_stride}: test frames would be training frames."
+        )
+    test = train + test_offset
+    return train, test[(test >= 0) & (test < n)]
+
+
+def remap_labels(
+    raw: np.ndarray, names: dict[int, str], void_ids: Sequence[int] = (0,), source: str = "labels"
+) -> tuple[np.ndarray, list[int], list[str]]:
+    """Raw ids present in `raw` -> 0..C-1 in ascending raw-id order; void ids (and negative
+    values) -> -1. Works when no void pixel exists (Semantic-NeRF's loader assumes one does)."""
+    present = np.unique(raw)
+    keep = present[~np.isin(present, np.asarray(list(void_ids), dtype=present.dtype)) & (present >= 0)]
+    if keep.size == 0:
+        raise InputError(f"{source}: every pixel of the chosen frames is void; there is nothing to learn.")
+    if keep.max() >= 2**16:
+        raise InputError(f"{source}: raw class id {int(keep.max())} is too large (limit 65535).")
+    lut = np.full(int(present.max()) + 1, VOID, dtype=np.int16)
+    lut[keep] = np.arange(keep.size, dtype=np.int16)
+    labels = np.where(raw >= 0, lut[np.clip(raw, 0, None)], VOID).astype(np.int16)
+    class_ids = [int(i) for i in keep]
+    return labels, class_ids, [names.get(i, f"class_{i}") for i in class_ids]
+
+
+def read_class_names(path: Path) -> dict[int, str]:
+    """Class names from a JSON file in one of these forms:
+    {"3": "wall", ...}; [{"id": 3, "name": "wall"}, ...]; {"classes": [{"id": 3, "name": "wall"}, ...]}
+    (the last is Replica's info_semantic.json)."""
+    try:
+        data = json.loads(path.read_text())
+        if isinstance(data, dict) and "classes" in data:
+            data = data["classes"]
+        if isinstance(data, dict):
+            return {int(k): str(v) for k, v in data.items()}
+        return {int(c["id"]): str(c.get("name", c.get("class", f"class_{c['id']}"))) for c in data}
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        raise InputError(f"{path}: cannot read class names ({e}).") from None
+
+
+def find_class_names(folders: Sequence[Path], filenames: Sequence[str]) -> dict[int, str]:
+    for folder in folders:
+        for name in filenames:
+            if (folder / name).is_file():
+                return read_class_names(folder / name)
+    return {}
+
+
+def check_same_size(arrays: Sequence[np.ndarray], files: Sequence[Path], reference: tuple[int, int]) -> None:
+    for a, f in zip(arrays, files):
+        if a.shape[:2] != reference:
+            raise InputError(
+                f"{f}: image size {a.shape[1]}x{a.shape[0]} differs from {reference[1]}x{reference[0]}, the size of the first frame."
+            )

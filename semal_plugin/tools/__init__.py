@@ -1,0 +1,1 @@
+"""Tools around a run: export of a round's selection, the Open3D viewer, scene info, benchmarks."""

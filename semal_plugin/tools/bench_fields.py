@@ -1,0 +1,180 @@
+"""Speed of fields: training and rendering rays/s, samples per ray, peak memory, FLOP rate.
+
+`semal-plugin bench train|render --model M --preset P --json` calls these (speed is measured
+here, never by a timed unit test). The scene defaults to the built-in synthetic room at the model
+config's working width (FieldConfig.image_width).
+
+The FLOP rate counts the point networks' linear layers (2*in*out per layer and sample, forward;
+training = 3x forward, since backward is ~2x forward) and compares it with a large fp32 matmul
+timed in the same run, so the efficiency reads against what this machine can do; and with the
+network's own layer shapes as plain GEMMs (`layer_gemm_gflops`), the most its MLP could reach.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+import torch
+
+from ..field import FieldConfig, get_adapter, resolve_device
+from ..geometry.rays import frame_rays
+from ..scene import Scene
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _memory(device: torch.device) -> dict:
+    out = {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}  # Linux: KiB
+    if device.type == "cuda":
+        out["cuda_peak_mb"] = torch.cuda.max_memory_allocated(device) / 2**20
+    return out
+
+
+def default_scene(config: FieldConfig) -> Scene:
+    """The built-in synthetic room at the config's working width, as `run` would use it."""
+    from ..loop.config import RunConfig, working_scene
+
+    return working_scene(RunConfig(model_config=config))
+
+
+def matmul_gflops(device: torch.device, n: int = 4096, repeats: int = 5) -> float:
+    """fp32 rate of an n x n @ n x n matmul on this device (the FLOP-efficiency yardstick)."""
+    g = torch.Generator(device=device).manual_seed(0)
+    a = torch.randn(n, n, device=device, generator=g)
+    b = torch.randn(n, n, device=device, generator=g)
+    a @ b
+    _sync(device)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    _sync(device)
+    return 2.0 * n**3 * repeats / (time.perf_counter() - t) / 1e9
+
+
+def layer_gemm_gflops(net: torch.nn.Module, rows: int, device: torch.device, repeats: int = 20) -> float:
+    """fp32 rate of the network's own linear layers as plain GEMMs of `rows` samples (forward only):
+    what its layer shapes allow on this device, a tighter yardstick than the large square matmul."""
+    g = torch.Generator(device=device).manual_seed(0)
+    layers = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    xs = [torch.randn(rows, m.in_features, device=device, generator=g) for m in layers]
+    ws = [m.weight.detach().float() for m in layers]
+    for x, w in zip(xs, ws):
+        torch.nn.functional.linear(x, w)
+    _sync(device)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        for x, w in zip(xs, ws):
+            torch.nn.functional.linear(x, w)
+    _sync(device)
+    flops = 2.0 * rows * repeats * sum(w.shape[0] * w.shape[1] for w in ws)
+    return flops / (time.perf_counter() - t) / 1e9
+
+
+def _setup(model: str, config: FieldConfig, device: str, scene: Scene | None, threads: int | None):
+    if threads:
+        torch.set_num_threads(threads)
+    dev = resolve_device(device)
+    cls = get_adapter(model)
+    scene = scene if scene is not None else default_scene(config)
+    if dev.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(dev)
+    return cls, dev, scene
+
+
+def bench_train(
+    model: str,
+    config: FieldConfig,
+    steps: int = 30,
+    device: str = "auto",
+    scene: Scene | None = None,
+    threads: int | None = None,
+    matmul: bool = True,
+) -> dict:
+    """Training speed over `steps` steps (forward, backward, optimiser step) after a short warm-up,
+    with full labels. matmul: also time the yardstick matmul and report "flop_efficiency"
+    (on by default, so that an efficiency ratio comes with every rate)."""
+    cls, dev, scene = _setup(model, config, device, scene, threads)
+    field = cls.create(scene, config, dev, seed=0)
+    t = time.perf_counter()
+    data = field.prepare_training(scene, scene.labels[scene.train_ids])
+    setup_s = time.perf_counter() - t
+    field.train_steps(data, max(1, steps // 10))  # warm-up: allocator, caches, compilation
+    use_matmul = hasattr(field, "forward_flops_per_ray") and matmul
+    # The yardstick is timed before and after the steps (and averaged), so that a machine whose
+    # speed drifts (shared cores, clocks) is compared with itself.
+    before = matmul_gflops(dev) if use_matmul else 0.0
+    _sync(dev)
+    stats = field.train_steps(data, steps)
+    _sync(dev)
+    out = {
+        "model": model,
+        "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "image_size": list(scene.image_size),
+        "steps": steps,
+        "seconds": stats.seconds,
+        "setup_seconds": setup_s,
+        "rays_per_step": stats.rays_per_s * stats.seconds / max(steps, 1),
+        "rays_per_s": stats.rays_per_s,
+        "samples_per_ray": stats.samples_per_ray,
+        "final_loss": stats.final_loss,
+    }
+    if hasattr(field, "forward_flops_per_ray"):
+        flops = 3.0 * field.forward_flops_per_ray() * stats.rays_per_s  # FLOP/s of training
+        out["gflops"] = flops / 1e9
+        if use_matmul:
+            out["matmul_gflops"] = 0.5 * (before + matmul_gflops(dev))
+            out["flop_efficiency"] = out["gflops"] / out["matmul_gflops"]
+            rows = field.train_chunk_samples or field.config.rays_per_step * int(field.samples_per_ray)
+            out["layer_gemm_gflops"] = layer_gemm_gflops(field.networks["coarse"], rows, dev)
+            out["layer_gemm_efficiency"] = out["gflops"] / out["layer_gemm_gflops"]
+    out.update(_memory(dev))
+    return out
+
+
+def bench_render(
+    model: str,
+    config: FieldConfig,
+    rays: int = 65536,
+    device: str = "auto",
+    scene: Scene | None = None,
+    threads: int | None = None,
+) -> dict:
+    """Rendering speed of `rays` rays of the test frames (logits, depth, rgb) by an untrained field;
+    sampling cost does not depend on the weights (the occupancy grid comes from sensor depth)."""
+    cls, dev, scene = _setup(model, config, device, scene, threads)
+    field = cls.create(scene, config, dev, seed=0)
+    w, h = scene.image_size
+    os_, ds_, n = [], [], 0
+    frames = scene.test_ids if len(scene.test_ids) else scene.train_ids
+    while n < rays:
+        f = frames[len(os_) % len(frames)]
+        o, d = frame_rays(scene.intrinsics[f], scene.poses[f], w, h)
+        os_.append(o)
+        ds_.append(d)
+        n += len(o)
+    origins = torch.from_numpy(np.concatenate(os_)[:rays]).to(dev)
+    dirs = torch.from_numpy(np.concatenate(ds_)[:rays]).to(dev)
+    field.render_rays(origins[:1024], dirs[:1024])  # warm-up
+    _sync(dev)
+    t = time.perf_counter()
+    field.render_rays(origins, dirs)
+    _sync(dev)
+    seconds = time.perf_counter() - t
+    out = {
+        "model": model,
+        "device": str(dev),
+        "threads": torch.get_num_threads(),
+        "image_size": list(scene.image_size),
+        "rays": rays,
+        "seconds": seconds,
+        "rays_per_s": rays / seconds,
+        "samples_per_ray": float(getattr(field, "samples_per_ray", float("nan"))),
+    }
+    out.update(_memory(dev))
+    return out
