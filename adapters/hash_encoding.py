@@ -1,4 +1,4 @@
-"""Instant-NGP multiresolution hash encoding in plain torch (REFERENCE.md, "Pure-torch hash grids").
+"""Instant-NGP multiresolution hash encoding in plain torch (Müller et al. 2022).
 
 L levels of F features each, one parameter table holding every level back to back. Level l has
 resolution N_l = floor(N_min * b^l) with b = exp((ln N_max - ln N_min) / (L - 1)); its vertices are

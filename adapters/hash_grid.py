@@ -1,11 +1,11 @@
 """A pure-torch multiresolution hash-grid semantic field (Instant-NGP encoding, no tiny-cuda-nn).
 
-The network (REFERENCE.md "Pure-torch hash grids"): points normalised to the scene box -> hash
+The network (Instant-NGP's layout, Müller et al. 2022): points normalised to the scene box -> hash
 encoding (adapters/hash_encoding.py) -> density MLP (1 hidden layer) giving raw density and
 `geo_features` features -> colour MLP on those features and the spherical harmonics of the view
 direction (Instant-NGP's layout) -> RGB; a semantic MLP -> C logits.
 
-Semantics need a smooth path (REFERENCE.md "Findings measured here", label propagation): with the
+Semantics need a smooth path (label propagation, measured below): with the
 fine levels as input, every unlabelled cell keeps its own collision-noise value and sparse labels
 barely spread. `semantic_input="smooth"` (default) feeds the semantic MLP only the
 `semantic_levels` coarse levels (dense, collision-free), optionally with a low-frequency

@@ -101,7 +101,7 @@ class SemanticNeRFNet(nn.Module):
 
 
 # CPU departures shared by the small presets (see the module docstring), measured on the built-in
-# room (bench_fields and the numbers in the adapter's report): samples only in the first two
+# room (bench train, README "How the CPU presets depart"): samples only in the first two
 # occupied runs of an undilated 128^3 sensor-depth grid, one network, softplus density without
 # noise, an L1 depth loss, rays from every training image with half of each batch drawn
 # class-uniformly from the labelled pixels (rare classes otherwise starve under fixed-step

@@ -2,7 +2,7 @@
 
 min_d(x) = min over labelled centres c of ||F(x) - F(c)||; repeat K times: pick argmax min_d, update
 min_d with the new centre (strategies.greedy). The widely copied reference starts at index 0 when
-nothing is labelled; here the first centre is an rng-chosen unlabelled region (REFERENCE.md).
+nothing is labelled; here the first centre is an rng-chosen unlabelled region.
 """
 
 from __future__ import annotations

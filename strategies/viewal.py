@@ -1,4 +1,4 @@
-"""ViewAL baseline (Siddiqui et al. 2020; paper Sec. IV-C; REFERENCE.md "ViewAL").
+"""ViewAL baseline (Siddiqui et al. 2020; paper Sec. IV-C).
 
 Selection rule over the cross-view statistics of semal_plugin.views:
   visit the regions by view entropy VE, descending; for each one not yet labelled, picked or

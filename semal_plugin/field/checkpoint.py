@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from .renderer import VolumetricRenderer
     from .volumetric import VolumetricField
 
-CHECKPOINT_FORMAT = "semal_plugin.volumetric/1"
+CHECKPOINT_FORMAT = "semal_plugin.volumetric/1"  # the format tag of every checkpoint so far: old ones load
 
 
 def save_checkpoint(field: "VolumetricField", path: Path) -> None:

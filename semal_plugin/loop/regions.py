@@ -23,7 +23,7 @@ class SeedsParams:
     """SEEDS parameters (paper Sec. IV-C: 300 superpixels per image, cv2.ximgproc SEEDS).
 
     SEEDS cannot always reach the requested count: it depends on image size and `num_levels`
-    (REFERENCE.md, findings). With `num_levels=None` every level in 2..6 is tried and the one whose
+    (OpenCV's block grid). With `num_levels=None` every level in 2..6 is tried and the one whose
     actual count is closest to `superpixels` is kept (ties: fewer levels, the coarser blocks).
     """
 

@@ -1,4 +1,4 @@
-"""PoolStats: what strategies see of a trained field, one row per region (../shared/DESIGN.md)."""
+"""PoolStats: what strategies see of a trained field, one row per region; strategies see nothing else."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ NEEDS = frozenset({"entropy", "features", "centroids", "views"})
 
 @dataclass
 class ViewStats:
-    """ViewAL's cross-view quantities (REFERENCE.md, "ViewAL"), per region."""
+    """ViewAL's cross-view quantities (Siddiqui et al. 2020; semal_plugin.loop.view_stats), per region."""
 
     view_entropy: np.ndarray  # [R] mean over the region of the pixel view entropy
     view_divergence: np.ndarray  # [R] mean over the region of the pixel view divergence

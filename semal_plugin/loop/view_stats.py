@@ -1,8 +1,8 @@
-"""ViewAL's cross-view statistics (Siddiqui et al. 2020; REFERENCE.md "ViewAL").
+"""ViewAL's cross-view statistics (Siddiqui et al. 2020, paper Sec. IV-C).
 
 Every pixel u of frame i with a valid depth is back-projected, X = T_c2w,i K_i^-1 [u z, v z, z], and
 projected into every other frame j (pixel index = floor of the continuous image coordinate, which
-is the reference's rounding in the +0.5-centre convention of semal_plugin.rays); points behind the
+is the reference's rounding in the +0.5-centre convention of semal_plugin.geometry.rays); points behind the
 camera or outside the image are dropped, and so are those failing the occlusion test
     ||X - backproject_j(u', depth_j(u'))|| < tol,  tol = max(threshold, pixel_tolerance * z_j / f_j).
 `threshold` (default 2 cm) is the absolute floor for fine images; the second term scales with the

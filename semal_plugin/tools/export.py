@@ -105,7 +105,7 @@ def camera_frusta(
     corners at z-depth `scale`; 5 points and 8 lines (4 to the apex, 4 on the rim) per camera."""
     poses = np.asarray(poses, np.float64)
     K = np.broadcast_to(np.asarray(intrinsics, np.float64), (len(poses), 3, 3))
-    # Image corners in the continuous pixel convention of semal_plugin.rays: [0, W] x [0, H].
+    # Image corners in the continuous pixel convention of semal_plugin.geometry.rays: [0, W] x [0, H].
     u = np.array([0.0, width, width, 0.0])
     v = np.array([0.0, 0.0, height, height])
     x = (u[None] - K[:, 0, 2, None]) / K[:, 0, 0, None]
