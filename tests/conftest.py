@@ -8,6 +8,10 @@ import pytest
 
 # Keep tests off the user's cache: the built-in scene and SEEDS caches go to a per-session folder.
 os.environ.setdefault("SEMAL_PLUGIN_CACHE", tempfile.mkdtemp(prefix="semal-plugin-test-cache-"))
+# One intra-op thread (set before torch is imported, inherited by the console-script subprocesses):
+# the test fields are tiny, and on a shared 2-core machine a second OpenMP thread only spins;
+# measured, tests/cli's three-round run took 149 s with two threads on a busy box and 9 s with one.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 @pytest.fixture(scope="session")

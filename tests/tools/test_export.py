@@ -209,6 +209,7 @@ def make_run_with_export(tmp_path: Path) -> Path:
         (run / "rounds" / str(k)).mkdir(parents=True)
         np.save(run / "rounds" / str(k) / "selected.npy", np.array([1, 2], np.int64))
     (run / "rounds" / "2").mkdir()  # the last round selects nothing
+    (run / "config.json").write_text("{}")  # a run directory is one with a config.json
     export_selection(plane_scene(), np.stack([np.zeros((6, 8), int), np.ones((6, 8), int), np.full((6, 8), 2)]),
                      np.array([1]), PlaneField(), run / "export" / "round1", progress=False)
     return run
@@ -220,7 +221,11 @@ def test_rounds_resolution(tmp_path):
     assert resolve_round(run, 0) == 0
     with pytest.raises(InputError, match="selected.npy"):
         resolve_round(run, 2)
+    (tmp_path / "fresh").mkdir()
+    (tmp_path / "fresh" / "config.json").write_text("{}")
     with pytest.raises(InputError, match="selected nothing"):
+        resolve_round(tmp_path / "fresh", None)
+    with pytest.raises(InputError, match="not a run directory"):
         resolve_round(tmp_path / "empty", None)
 
 

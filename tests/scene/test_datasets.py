@@ -10,51 +10,12 @@ import numpy as np
 import pytest
 
 from semal_plugin.errors import InputError
+from scene_files import CX, CY, FL, H, TARGET, W, png, rgb_png, write_nerfstudio, write_replica, write_scannet
 from semal_plugin.scene import VOID, load_nerfstudio, load_replica, load_scannet, load_scene
-
-W, H = 16, 12
-
-
-def _png(path: Path, image: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    assert cv2.imwrite(str(path), image)
-
-
-def _rgb_png(path: Path, rgb: np.ndarray) -> None:
-    _png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-
-
-def _random_pose(rng: np.random.Generator) -> np.ndarray:
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    pose = np.eye(4)
-    pose[:3, :3] = q * np.sign(np.linalg.det(q))
-    pose[:3, 3] = rng.normal(size=3)
-    return pose
-
 
 # ---------------------------------------------------------------------------------------------
 # Replica
 # ---------------------------------------------------------------------------------------------
-
-
-def write_replica(root: Path, n: int = 13, ids=(0, 3, 7, 12), seed: int = 0, names: dict | None = None) -> dict:
-    rng = np.random.default_rng(seed)
-    seq = root / "Sequence_1"
-    poses = np.stack([_random_pose(rng) for _ in range(n)])
-    images = rng.integers(0, 256, size=(n, H, W, 3), dtype=np.uint8)
-    labels = rng.choice(np.asarray(ids, dtype=np.uint8), size=(n, H, W))
-    labels[1, 0, 0] = 99  # only in frame 1, which is neither train nor test: must not become a class
-    depth_mm = rng.integers(0, 5000, size=(n, H, W), dtype=np.uint16)
-    for i in range(n):
-        _rgb_png(seq / "rgb" / f"rgb_{i}.png", images[i])
-        _png(seq / "depth" / f"depth_{i}.png", depth_mm[i])
-        _png(seq / "semantic_class" / f"semantic_class_{i}.png", labels[i])
-        # colour renders beside the labels, of another size: the loader must ignore them
-        _png(seq / "semantic_class" / f"vis_sem_class_{i}.png", np.zeros((5, 7, 3), np.uint8))
-    np.savetxt(seq / "traj_w_c.txt", poses.reshape(n, 16))
-    if names is not None:
-        (root / "classes.json").write_text(json.dumps({str(k): v for k, v in names.items()}))
-    return {"poses": poses, "images": images, "labels": labels, "depth_mm": depth_mm}
 
 
 def test_replica_round_trip(tmp_path: Path) -> None:
@@ -114,7 +75,7 @@ def test_replica_missing_frame(tmp_path: Path) -> None:
 
 def test_replica_mismatched_size(tmp_path: Path) -> None:
     write_replica(tmp_path / "room")
-    _png(tmp_path / "room" / "Sequence_1" / "rgb" / "rgb_7.png", np.zeros((H + 2, W, 3), np.uint8))
+    png(tmp_path / "room" / "Sequence_1" / "rgb" / "rgb_7.png", np.zeros((H + 2, W, 3), np.uint8))
     with pytest.raises(InputError, match=r"rgb_7\.png"):
         load_replica(tmp_path / "room")
 
@@ -128,7 +89,7 @@ def test_replica_non_finite_pose(tmp_path: Path) -> None:
         load_replica(tmp_path / "room")
 
 
-def test_replica_corrupt_png(tmp_path: Path) -> None:
+def test_replica_corruptpng(tmp_path: Path) -> None:
     write_replica(tmp_path / "room")
     (tmp_path / "room" / "Sequence_1" / "semantic_class" / "semantic_class_5.png").write_bytes(b"not a png \x00\x01" * 10)
     with pytest.raises(InputError, match=r"semantic_class_5\.png"):
@@ -155,25 +116,6 @@ SCANNET_TSV = "id\traw_category\tcategory\tcount\tnyu40id\teigen13id\tnyu40class
     ["1\twall\twall\t1\t1\t12\twall", "2\tchair\tchair\t1\t5\t4\tchair", "5\tarmchair\tchair\t1\t5\t4\tchair",
      "7\tceiling lamp\tlamp\t1\t0\t0\tunannotated"]  # fmt: skip
 )
-
-
-def write_scannet(root: Path, n: int = 12, bad: int = 3) -> dict:
-    rng = np.random.default_rng(1)
-    poses = np.stack([_random_pose(rng) for _ in range(n)])
-    poses[bad] = -np.inf
-    # labels at colour size in 2x2 blocks, so a nearest-neighbour halving is exact
-    blocks = rng.choice(np.array([0, 1, 2, 5, 7], np.uint16), size=(n, H, W))
-    labels = blocks.repeat(2, axis=1).repeat(2, axis=2)
-    for i in range(n):
-        _png(root / "color" / f"{i}.jpg", np.full((2 * H, 2 * W, 3), 10 * i + 5, np.uint8))
-        _png(root / "depth" / f"{i}.png", np.full((15, 20), 1000 + i, np.uint16))
-        _png(root / "label-filt" / f"{i}.png", labels[i])
-        (root / "pose").mkdir(exist_ok=True)
-        np.savetxt(root / "pose" / f"{i}.txt", poses[i])
-    K = np.array([[20.0, 0, 15.5, 0], [0, 21.0, 11.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
-    (root / "intrinsic").mkdir()
-    np.savetxt(root / "intrinsic" / "intrinsic_color.txt", K)
-    return {"poses": poses, "blocks": blocks, "K": K}
 
 
 def test_scannet_skip_inf_pose_and_resize(tmp_path: Path) -> None:
@@ -215,7 +157,7 @@ def test_scannet_bad_files(tmp_path: Path) -> None:
     (root / "label-filt" / "4.png").unlink()
     with pytest.raises(InputError, match=r"4\.png"):
         load_scannet(root)
-    _png(root / "label-filt" / "4.png", np.zeros((2 * H, 2 * W), np.uint16))
+    png(root / "label-filt" / "4.png", np.zeros((2 * H, 2 * W), np.uint16))
     (root / "color" / "0.jpg").write_bytes(b"\xff\xd8garbage")
     with pytest.raises(InputError, match=r"0\.jpg"), pytest.warns(UserWarning):
         load_scannet(root)
@@ -224,61 +166,6 @@ def test_scannet_bad_files(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # nerfstudio
 # ---------------------------------------------------------------------------------------------
-
-
-def look_at_gl(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """OpenGL camera-to-world (x right, y up, looking down -z), world z up."""
-    back = eye - target
-    back /= np.linalg.norm(back)
-    right = np.cross([0.0, 0.0, 1.0], back)
-    right /= np.linalg.norm(right)
-    up = np.cross(back, right)
-    c2w = np.eye(4)
-    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, up, back, eye
-    return c2w
-
-
-TARGET = np.array([0.3, -0.2, 0.5])
-FL, CX, CY = 12.0, 7.5, 6.5
-
-
-def _gl_pixel(c2w_gl: np.ndarray, X: np.ndarray) -> tuple[int, int]:
-    """Pixel hit by X, computed independently in the OpenGL convention (centres at +0.5)."""
-    x, y, z = (np.linalg.inv(c2w_gl) @ np.append(X, 1.0))[:3]
-    return int(np.floor(CX + FL * x / -z)), int(np.floor(CY - FL * y / -z))
-
-
-def write_nerfstudio(root: Path, n: int = 7, split: bool = False, extra: dict | None = None) -> dict:
-    rng = np.random.default_rng(2)
-    frames, marks = [], []
-    marker = TARGET + np.array([0.05, 0.1, 0.08])  # a second world point, off the optical axis
-    for i in range(n):
-        a = 2 * np.pi * i / n
-        c2w = look_at_gl(TARGET + np.array([2 * np.cos(a), 2 * np.sin(a), 0.6 + 0.1 * i]), TARGET)
-        u, v = _gl_pixel(c2w, marker)
-        assert 0 <= u < W and 0 <= v < H
-        sem = np.full((H, W), 3, np.uint8)
-        sem[v, u] = 2
-        name = f"frame_{i + 1}"
-        _rgb_png(root / "images" / f"{name}.png", rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
-        _png(root / "depth" / f"{name}.png", np.full((H // 2, W // 2), 1500 + i, np.uint16))
-        frame = {"file_path": f"images/{name}.png", "transform_matrix": c2w.tolist(), "depth_file_path": f"depth/{name}.png"}
-        if i % 2:  # the documented key; the others use the semantics/<stem>.png fallback
-            frame["semantic_path"] = f"labels/{name}.png"
-            _png(root / "labels" / f"{name}.png", sem)
-        else:
-            _png(root / "semantics" / f"{name}.png", sem)
-        frames.append(frame)
-        marks.append((u, v))
-    meta = {"fl_x": FL, "fl_y": FL, "cx": CX, "cy": CY, "w": W, "h": H, "camera_model": "OPENCV",
-            "depth_unit_scale_factor": 1e-3, "frames": frames[::-1]}  # fmt: skip
-    if split:
-        meta["train_filenames"] = ["images/frame_2.png", "./images/frame_4.png"]
-        meta["test_filenames"] = ["images/frame_7.png"]
-    meta.update(extra or {})
-    (root / "transforms.json").write_text(json.dumps(meta))
-    (root / "panoptic_classes.json").write_text(json.dumps({"thing": ["void", "person", "marker", "table"], "stuff": []}))
-    return {"marks": marks, "marker": marker}
 
 
 def test_nerfstudio_opengl_to_opencv(tmp_path: Path) -> None:
@@ -320,8 +207,8 @@ def test_nerfstudio_undistorts_opencv(tmp_path: Path) -> None:
     (uv,), _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K_int, np.array([k1, 0, 0, 0, 0.0]))
     sem = np.ones((h, w), np.uint8)
     cv2.circle(sem, (int(round(uv[0][0])), int(round(uv[0][1]))), 2, 5, -1)
-    _png(root / "semantics" / "a.png", sem)
-    _rgb_png(root / "images" / "a.png", np.zeros((h, w, 3), np.uint8))
+    png(root / "semantics" / "a.png", sem)
+    rgb_png(root / "images" / "a.png", np.zeros((h, w, 3), np.uint8))
     meta = {"fl_x": f, "fl_y": f, "cx": w / 2, "cy": h / 2, "w": w, "h": h, "k1": k1, "k2": 0, "p1": 0, "p2": 0,
             "frames": [{"file_path": "images/a.png", "transform_matrix": np.eye(4).tolist()}]}  # fmt: skip
     (root / "transforms.json").write_text(json.dumps(meta))
@@ -339,7 +226,7 @@ def test_nerfstudio_bad_files(tmp_path: Path) -> None:
     (root / "semantics" / "frame_3.png").unlink()  # frame_3 is a test frame using the fallback
     with pytest.raises(InputError, match=r"semantics/frame_3\.png"):
         load_nerfstudio(root)
-    _png(root / "semantics" / "frame_3.png", np.zeros((H, W + 1), np.uint8))
+    png(root / "semantics" / "frame_3.png", np.zeros((H, W + 1), np.uint8))
     with pytest.raises(InputError, match=r"frame_3\.png.*differs"):
         load_nerfstudio(root)
     write_nerfstudio(root, extra={"frames": [{"file_path": "images/frame_1.png", "transform_matrix": [[np.inf] * 4] * 4}]})

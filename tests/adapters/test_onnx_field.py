@@ -1,4 +1,6 @@
-"""Parity between a field rendered in PyTorch and the same field exported to ONNX and run by onnxruntime."""
+"""Parity between a field rendered in PyTorch and the same field exported to ONNX and run by
+onnxruntime, and the `onnx` adapter's file handling (its refusal to create or fit is part of
+tests/adapters/test_contract.py)."""
 
 import dataclasses
 
@@ -40,14 +42,11 @@ def test_onnx_render_matches_torch(tiny_scene_dir, tmp_path, model, options):
     assert onnx_field.num_classes == scene.num_classes
 
 
-def test_onnx_field_refuses_training_and_bad_files(tiny_scene_dir, tmp_path):
-    cls = get_adapter("onnx")
+def test_onnx_field_rejects_an_unreadable_file(tmp_path):
     bad = tmp_path / "broken.onnx"
     bad.write_bytes(b"\x00garbage")
     with pytest.raises(InputError, match="broken.onnx"):
-        cls.load(bad, torch.device("cpu"))
-    with pytest.raises(InputError, match="trained elsewhere"):
-        cls.create(load_scene("replica", tiny_scene_dir), None, torch.device("cpu"), 0)
+        get_adapter("onnx").load(bad, torch.device("cpu"))
 
 
 def test_onnx_field_saves_and_rejects_malformed_metadata(tiny_scene_dir, tmp_path):

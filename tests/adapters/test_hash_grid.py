@@ -1,4 +1,6 @@
-"""Hash-grid field: the encoding against brute-force references, then the adapter end to end."""
+"""Hash-grid field: the encoding against brute-force references, then what is particular to the
+adapter (held-out quality, compositing weights, presets, the no-depth fallback); the contract every
+adapter meets is tests/adapters/test_contract.py's."""
 
 from __future__ import annotations
 
@@ -153,43 +155,6 @@ def test_tiny_preset_beats_chance_on_held_out_frames(scene, trained):
     print(f"held-out mIoU untrained {before:.3f} trained {after:.3f}")
     assert before < 0.05
     assert after > 0.2, after
-
-
-def test_labels_on_the_left_half_spread_to_the_right_half(scene):
-    labels = _train_labels(scene)
-    w = scene.image_size[0]
-    labels[:, :, w // 2 :] = -1
-    right = np.s_[:, :, w // 2 :]
-    train = scene.train_ids
-    untrained = HashGridField.create(scene, HashGridField.preset("tiny"), torch.device("cpu"), seed=0)
-    before = _miou(untrained, scene, train, right)
-    untrained.fit(scene, labels, progress=False)
-    after = _miou(untrained, scene, train, right)
-    print(f"right-half mIoU untrained {before:.3f} trained on the left half {after:.3f}")
-    assert after > before + 0.1, (before, after)
-
-
-def test_save_load_round_trip_renders_identically(scene, trained, tmp_path):
-    path = tmp_path / "field.ckpt"
-    trained.save(path)
-    loaded = HashGridField.load(path, torch.device("cpu"))
-    assert loaded.config == trained.config
-    f = int(scene.test_ids[0])
-    a, b = trained.render_frame(scene, f), loaded.render_frame(scene, f)
-    for x, y in [(a.logits, b.logits), (a.depth, b.depth), (a.rgb, b.rgb)]:
-        assert torch.equal(x, y)
-
-
-def test_training_is_deterministic_for_a_seed(scene):
-    cfg = replace(HashGridField.presets["tiny"], steps=10)
-    states = []
-    for _ in range(2):
-        field = HashGridField.create(scene, cfg, torch.device("cpu"), seed=3)
-        field.fit(scene, _train_labels(scene), progress=False)
-        states.append(field.coarse.state_dict())
-    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
-    other = HashGridField.create(scene, cfg, torch.device("cpu"), seed=4).coarse.state_dict()
-    assert not torch.equal(other["encoding.table"], states[0]["encoding.table"])
 
 
 def test_rendering_weights_sum_to_at_most_one(scene, trained):

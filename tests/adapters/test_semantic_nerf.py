@@ -1,5 +1,7 @@
-"""The Semantic-NeRF adapter: faithful architecture, training under full and partial labels,
-checkpoints, determinism and ONNX export (adapters/semantic_nerf.py, semal_plugin/volumetric.py)."""
+"""The Semantic-NeRF adapter: the paper preset's exact configuration and network, its training
+path, held-out quality of the tiny preset and network-level ONNX export (adapters/semantic_nerf.py).
+What every adapter must do (seeds, render shapes, checkpoints, labels spreading) is
+tests/adapters/test_contract.py's."""
 
 from dataclasses import replace
 
@@ -10,7 +12,6 @@ from torch import nn
 
 from semal_plugin.adapters.semantic_nerf import SemanticNeRF, SemanticNeRFNet, positional_encoding
 from semal_plugin.scene.synthetic import synthetic_scene
-from semal_plugin.field import get_adapter
 from semal_plugin.loop.metrics import compute_metrics
 from semal_plugin.field.renderer import activate_density
 
@@ -43,12 +44,8 @@ def _predict(field, scene, frames):
     return np.stack([field.render_frame(scene, int(f)).logits.argmax(-1).reshape(scene.labels.shape[1:]).numpy() for f in frames])
 
 
-def test_registered_under_its_name():
-    assert get_adapter("semantic_nerf") is SemanticNeRF
-    assert tuple(SemanticNeRF.presets) == ("tiny", "fast", "paper")
-
-
 def test_paper_preset_is_the_reference_configuration():
+    assert tuple(SemanticNeRF.presets) == ("tiny", "fast", "paper")
     c = PAPER
     assert (c.pos_freqs, c.dir_freqs, c.scene_scale) == (10, 4, 10.0)
     assert (c.depth, c.width, c.skips, c.rgb_width, c.semantic_width) == (8, 256, (4,), 128, 128)
@@ -138,45 +135,6 @@ def test_tiny_preset_learns_held_out_semantics(scene, trained):
     # Rendered depth is z-depth: close to the sensor's on held-out views.
     d = field.render_frame(scene, int(test[0])).depth.reshape(scene.labels.shape[1:]).numpy()
     assert np.median(np.abs(d - scene.depths[test[0]])) < 0.15
-
-
-def test_labels_on_the_left_half_carry_over_to_the_right_half(scene):
-    labels = scene.labels[scene.train_ids].copy()
-    w = labels.shape[2]
-    labels[:, :, w // 2 :] = -1
-    field = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=1)
-    untrained = SemanticNeRF.create(scene, SemanticNeRF.preset("tiny"), CPU, seed=1)
-    field.fit(scene, labels, progress=False)
-    gt = scene.labels[scene.train_ids][:, :, w // 2 :]
-    acc0 = compute_metrics(gt, _predict(untrained, scene, scene.train_ids)[:, :, w // 2 :], scene.num_classes).accuracy
-    acc = compute_metrics(gt, _predict(field, scene, scene.train_ids)[:, :, w // 2 :], scene.num_classes).accuracy
-    assert acc > acc0 + 0.3 and acc > 0.6
-
-
-def test_save_load_renders_identically(scene, trained, tmp_path):
-    field, _ = trained
-    path = tmp_path / "field.ckpt"
-    field.save(path)
-    back = SemanticNeRF.load(path, CPU)
-    assert back.device == CPU and back.step == field.step
-    a, b = field.render_frame(scene, int(scene.test_ids[1])), back.render_frame(scene, int(scene.test_ids[1]))
-    assert torch.equal(a.logits, b.logits) and torch.equal(a.depth, b.depth) and torch.equal(a.rgb, b.rgb)
-    assert torch.equal(a.features, a.logits)
-
-
-def test_same_seed_same_weights_and_fit_continues(scene):
-    cfg = replace(SemanticNeRF.presets["tiny"], steps=15)
-    labels = scene.labels[scene.train_ids]
-    fields = [SemanticNeRF.create(scene, cfg, CPU, seed=s) for s in (3, 3, 4)]
-    for f in fields:
-        f.fit(scene, labels, progress=False)
-    sd = [f.coarse.state_dict() for f in fields]
-    assert all(torch.equal(sd[0][k], sd[1][k]) for k in sd[0])
-    assert not all(torch.equal(sd[0][k], sd[2][k]) for k in sd[0])
-    before = {k: v.clone() for k, v in sd[0].items()}
-    fields[0].fit(scene, labels, progress=False)  # warm retraining continues from these weights
-    assert fields[0].step == 30
-    assert not all(torch.equal(before[k], fields[0].coarse.state_dict()[k]) for k in before)
 
 
 def test_onnx_export_matches_torch(scene, trained, tmp_path):
