@@ -5,7 +5,7 @@ The way in for fields from elsewhere: any framework that can write an ONNX graph
 can be scored by every strategy, exported and viewed, without a torch port. The sampling
 (stratified near..far plus importance samples, or depth-guided bands when the export carries an
 occupancy grid) and the compositing are the core's (semal_plugin.field.VolumetricRenderer), so
-an exported semal-plugin field renders as it did in torch (tests/test_onnx_field.py).
+an exported semal-plugin field renders as it did in torch (tests/adapters/test_onnx_field.py).
 
 Metadata read from the model (`semal_plugin.*` keys, written by `semal-plugin export --onnx`):
 `num_classes`, `near`, `far`, `config` (JSON of the sampling options; absent keys take the

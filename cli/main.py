@@ -1,4 +1,5 @@
-"""`semal-plugin`: run, compare, export, view, info, bench {train,render,select,score,run}.
+"""`semal-plugin`: run, compare, export, view, info, bench {train,render,select,score,run},
+label {serve,export,import} (`label --run DIR` serves).
 
 tyro builds every command from the dataclasses below; the commands that train a model embed that
 model's own config dataclass as `--model-config.*` flags, with the chosen preset's values as
@@ -14,15 +15,16 @@ import json
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Union
+from typing import Annotated, Literal, Union
 
 import tyro
 from rich.console import Console
 
 from semal_plugin.errors import InputError
 from semal_plugin.experiments.compare import SweepConfig
+from semal_plugin.experiments.ray_sweep import SweepFailed
 from semal_plugin.field import FieldConfig, get_adapter
-from semal_plugin.loop.config import DataKind, Granularity, RunConfig
+from semal_plugin.loop.config import DataKind, Granularity, Oracle, RunConfig
 
 
 @dataclass
@@ -41,6 +43,9 @@ class Compare(SweepConfig):
     strategy: tyro.conf.Suppress[str] = "maxmin"
     seed: tyro.conf.Suppress[int] = 0
     granularity: tyro.conf.Suppress[Granularity] = "superpixel"
+    # A sweep is labelled by the ground truth (a person labels one run: `run --oracle person`).
+    oracle: tyro.conf.Suppress[Oracle] = "ground_truth"
+    allow_partial: tyro.conf.Suppress[bool] = False
 
 
 @dataclass
@@ -83,6 +88,9 @@ class BenchTrain:
     model_config: FieldConfig = field(default_factory=FieldConfig)
     steps: int = 30
     """timed optimisation steps (after a warm-up of a tenth as many)"""
+    data: DataKind = "synthetic"
+    data_path: Path | None = None
+    """the scene to train on, at the model's working width (default: the built-in room)"""
     device: str = "auto"
     json: bool = False
 
@@ -95,6 +103,9 @@ class BenchRender:
     preset: str = "fast"
     model_config: FieldConfig = field(default_factory=FieldConfig)
     rays: int = 65536
+    data: DataKind = "synthetic"
+    data_path: Path | None = None
+    """the scene whose test frames are rendered, at the model's working width (default: the built-in room)"""
     device: str = "auto"
     json: bool = False
 
@@ -134,6 +145,39 @@ class BenchRun(RunConfig):
     json: bool = False
 
 
+@dataclass
+class LabelServe:
+    """Serve the labelling page for a step of an --oracle person run (`semal-plugin label --run DIR`)."""
+
+    run: Path
+    round: int | None = None
+    """labelling step: 0 = the random initial pool, k = what round k-1 selected; default: the latest not fully labelled"""
+    port: int = 8765
+    """0 = any free port"""
+    host: str = "127.0.0.1"
+
+
+@dataclass
+class LabelExport:
+    """Write a step's frames, masks of the regions to label and a manifest, for another labelling tool."""
+
+    run: Path
+    format: Literal["png"] = "png"
+    round: int | None = None
+    output: Path | None = None
+    """default: <run>/label-export/<step>"""
+
+
+@dataclass
+class LabelImport:
+    """Check and record label PNGs (one per frame, the export's encoding) for a step."""
+
+    run: Path
+    labels: Path
+    round: int | None = None
+
+
+LABEL = {"serve": LabelServe, "export": LabelExport, "import": LabelImport}
 COMMANDS = {"run": Run, "compare": Compare, "export": Export, "view": View, "info": Info}
 BENCH = {"train": BenchTrain, "render": BenchRender, "select": BenchSelect, "score": BenchScore, "run": BenchRun}
 
@@ -174,7 +218,8 @@ def command_type(argv: list[str]):
         return Union[tuple(Annotated[with_model_config(c, model, preset), sub(name)] for name, c in table.items())]  # noqa: UP007
 
     bench = Annotated[union(BENCH), sub("bench", description="Speed and memory, measured.")]
-    return Union[union(COMMANDS), bench]  # noqa: UP007
+    label = Annotated[union(LABEL), sub("label", description="A person labels a step of an --oracle person run.")]
+    return Union[union(COMMANDS), bench, label]  # noqa: UP007
 
 
 def _emit(console: Console, result: dict, as_json: bool, title: str) -> None:
@@ -195,16 +240,60 @@ def _run_config(cmd) -> RunConfig:
     return RunConfig(**{f.name: getattr(cmd, f.name) for f in dataclasses.fields(RunConfig)})
 
 
-def handle(cmd) -> int:
+def given_fields(argv: list[str]) -> set[str]:
+    """Names of the config fields set on the command line (`--no-progress` -> progress,
+    `--model-config.steps` -> model_config)."""
+    names = set()
+    for token in argv:
+        if token.startswith("--"):
+            name = token[2:].split("=")[0].split(".")[0].replace("-", "_")
+            names.add(name.removeprefix("no_"))
+    return names
+
+
+RESUMABLE = {"resume", "rounds", "device", "progress", "allow_partial"}  # what --resume may change of a stored run
+
+
+def resume_config(cmd: Run, given: set[str]) -> RunConfig:
+    """The stored config of the run in cmd.resume, with what resuming may change; a flag that
+    contradicts the stored run is refused by name."""
+    from semal_plugin.loop.rundir import RunDir
+
+    rd = RunDir(cmd.resume)
+    rd.require()
+    stored = rd.read_config()
+    for name in sorted(given - RESUMABLE):
+        if name in {f.name for f in dataclasses.fields(RunConfig)} and getattr(cmd, name) != getattr(stored, name):
+            flag = "--" + name.replace("_", "-") + (".*" if name == "model_config" else "")
+            raise InputError(
+                f"{flag} contradicts the run in {cmd.resume} (stored: {getattr(stored, name)}); with --resume only "
+                "--rounds (more rounds), --device, --no-progress and --allow-partial may be given"
+            )
+    return dataclasses.replace(
+        stored,
+        output=cmd.resume,
+        rounds=cmd.rounds if "rounds" in given else stored.rounds,
+        device=cmd.device if "device" in given else "auto",  # the stored device must not trap a run on another machine
+        progress=cmd.progress,
+        allow_partial=cmd.allow_partial,
+    )
+
+
+def _bench_scene(cmd):
+    """The scene a bench command names, as `run` would load it for that model config."""
+    from semal_plugin.loop.config import working_scene
+
+    return working_scene(RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path))
+
+
+def handle(cmd, argv: list[str]) -> int:
     from semal_plugin.tools import bench
 
     console = Console()
     if isinstance(cmd, Run):
         from semal_plugin.loop.controller import run
 
-        cfg = _run_config(cmd)
-        if cmd.resume is not None:
-            cfg = dataclasses.replace(cfg, output=cmd.resume)
+        cfg = _run_config(cmd) if cmd.resume is None else resume_config(cmd, given_fields(argv))
         out = run(cfg, resume=cmd.resume is not None, console=console)
         console.print(f"run directory: [bold]{out}[/]")
     elif isinstance(cmd, Compare):
@@ -232,11 +321,13 @@ def handle(cmd) -> int:
     elif isinstance(cmd, BenchTrain):
         from semal_plugin.tools.bench_fields import bench_train
 
-        _emit(console, bench_train(cmd.model, cmd.model_config, steps=cmd.steps, device=cmd.device), cmd.json, "bench train")
+        res = bench_train(cmd.model, cmd.model_config, steps=cmd.steps, device=cmd.device, scene=_bench_scene(cmd))
+        _emit(console, res, cmd.json, "bench train")
     elif isinstance(cmd, BenchRender):
         from semal_plugin.tools.bench_fields import bench_render
 
-        _emit(console, bench_render(cmd.model, cmd.model_config, rays=cmd.rays, device=cmd.device), cmd.json, "bench render")
+        res = bench_render(cmd.model, cmd.model_config, rays=cmd.rays, device=cmd.device, scene=_bench_scene(cmd))
+        _emit(console, res, cmd.json, "bench render")
     elif isinstance(cmd, BenchSelect):
         from semal_plugin.tools.bench_select import bench_select, bench_select_scaling
 
@@ -249,6 +340,10 @@ def handle(cmd) -> int:
     elif isinstance(cmd, BenchScore):
         res = bench.score(cmd.model, cmd.model_config, cmd.strategy, cmd.frames, cmd.width, cmd.height, cmd.train_steps, cmd.device)
         _emit(console, res, cmd.json, "bench score")
+    elif isinstance(cmd, (LabelServe, LabelExport, LabelImport)):
+        from semal_plugin.labelling.cli import label_command
+
+        label_command(cmd, console)
     elif isinstance(cmd, BenchRun):
         _emit(console, bench.run(_run_config(cmd)), cmd.json, "bench run")
     return 0
@@ -256,12 +351,18 @@ def handle(cmd) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["label"] and len(argv) > 1 and argv[1].startswith("--") and argv[1] not in ("--help", "-h"):
+        argv = ["label", "serve", *argv[1:]]  # `semal-plugin label --run DIR` serves the page
     try:
         cmd = tyro.cli(command_type(argv), args=argv, prog="semal-plugin", config=(tyro.conf.OmitSubcommandPrefixes,))
-        code = handle(cmd)
+        code = handle(cmd, argv)
     except InputError as e:
         print(f"semal-plugin: error: {e}", file=sys.stderr)
         code = 2
+    except SweepFailed as e:
+        for path, error in e.failures.items():
+            print(f"semal-plugin: run {path} failed: {error}", file=sys.stderr)
+        code = 1
     except KeyboardInterrupt:
         print("semal-plugin: interrupted; the run directory keeps every finished round (--resume DIR)", file=sys.stderr)
         code = 130

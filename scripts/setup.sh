@@ -1,8 +1,20 @@
 #!/usr/bin/env bash
 # Set up semal-plugin in ./.venv: the system library Open3D needs, torch, then the package.
 # Idempotent: a second run installs nothing new. TORCH_SPEC overrides the torch requirement.
+#   --with-ray    the [ray] extra (compare --backend ray)
+#   --with-label  the [label] extra and Debian's chromium (the labelling page's browser test)
+#   --for-tests   everything the test suite exercises: the extras above and the test tools
 set -euo pipefail
 cd "$(dirname "$0")/.."
+EXTRAS=test
+for arg in "$@"; do
+  case "$arg" in
+    --with-ray) EXTRAS="$EXTRAS,ray" ;;
+    --with-label) EXTRAS="$EXTRAS,label" ;;
+    --for-tests) EXTRAS="$EXTRAS,ray,label" ;;
+    *) echo "scripts/setup.sh: unknown option $arg (use --with-ray, --with-label, --for-tests)" >&2; exit 2 ;;
+  esac
+done
 
 if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -13,6 +25,15 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1\.0\.so\.0'; then
   fi
 fi
 
+# The browser that tests the labelling page: Debian's chromium (the test never downloads one).
+if [[ ",$EXTRAS," == *",label,"* ]] && [ ! -x /usr/bin/chromium ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q chromium >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q chromium >/dev/null; }
+  else
+    echo "the labelling page's browser test needs Debian's chromium: sudo apt-get install chromium" >&2
+  fi
+fi
+
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch first and pinned: on this CPU machine kind 2.13.0 is a local CPU wheel; an unpinned torch
@@ -20,4 +41,6 @@ PY=${PYTHON:-python3}
 if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   .venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}"
 fi
-.venv/bin/python -m pip install -q -e ".[test]"
+.venv/bin/python -m pip install -q -e ".[$EXTRAS]"
+# What was installed, so that the tests of an installed extra fail instead of skipping.
+echo "$EXTRAS" | tr ',' '\n' > .venv/semal-plugin-extras

@@ -26,6 +26,14 @@ term alone, D(x) = u(x)/2 + min_{y in B u L} u(y)/2, whose argmax is always the 
 remaining region: the greedy is exactly top-K entropy, so that variant runs the Entropy strategy.
 With features alone it is k-center greedy on normalised features, i.e. CoreSet (the same picks
 whenever the labelled set is not empty).
+
+`maxmin_balanced` (ours, not the paper's) keeps Eq. 3 and the greedy but gives the three terms
+comparable weight. Under the paper's normalisation the distances to the nearest labelled region
+are a few hundredths of their [0, 1] scale while entropy spreads over a quarter of it (README, "the
+paper's Table 1, reproduced or not"), so max-min picks mostly what Entropy picks. Here each term is
+divided by its spread over this round's candidates: for u the spread of u(x), for d_f and d_s the
+spread of each candidate's distance to its nearest labelled region (to the candidates' mean when
+nothing is labelled yet), the spread being the 90th minus the 10th percentile.
 """
 
 from __future__ import annotations
@@ -85,10 +93,14 @@ class MaxMin(Strategy):
         self.needs = _needs(use_entropy, use_feature, use_spatial)
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
+        u, blocks = maxmin_terms(pool, self.use_entropy, self.use_feature, self.use_spatial, self.name)
+        return self.select_terms(pool, k, rng, u, blocks)
+
+    def select_terms(self, pool: PoolStats, k: int, rng: np.random.Generator, u, blocks) -> np.ndarray:
+        """The greedy of Eq. 3 on given terms: u in [0, 1] (or None) and the distance blocks."""
         ids, k = unlabelled_budget(pool, k)
         if k == 0:
             return np.empty(0, dtype=np.int64)
-        u, blocks = maxmin_terms(pool, self.use_entropy, self.use_feature, self.use_spatial, self.name)
         if not blocks:  # entropy alone: exactly top-K entropy (module docstring)
             return top_k(u, ids, k)
         space = GreedySpace(blocks, None if u is None else 0.5 * u)
@@ -120,6 +132,48 @@ class MaxMin(Strategy):
         if u is not None and u[b] > u[a]:
             a, b = b, a
         return np.array([a, b], dtype=np.int64)
+
+
+SPREAD = (10, 90)  # percentiles whose difference is a term's spread (robust to a few outliers)
+
+
+def _spread(values: np.ndarray) -> float:
+    lo, hi = np.percentile(values, SPREAD)
+    return float(hi - lo)
+
+
+def balance_terms(u: np.ndarray | None, blocks: list[np.ndarray], ids: np.ndarray, centres: np.ndarray):
+    """The terms divided by their spreads over the candidates `ids` (module docstring); a term
+    without spread (constant) is left as it is."""
+    if u is not None:
+        s = _spread(u[ids])
+        u = u / s if s > 0 else u
+    out = []
+    for b in blocks:
+        if len(centres):
+            d = np.sqrt(GreedySpace([b]).min_to(ids, centres))  # one block: squared distances
+        else:
+            d = np.linalg.norm(b[ids] - b[ids].mean(0), axis=1)
+        s = _spread(d)
+        out.append(b / s if s > 0 else b)
+    return u, out
+
+
+class BalancedMaxMin(MaxMin):
+    """Max-min with each term scaled to comparable weight (module docstring): ours, not the paper's."""
+
+    name = "maxmin_balanced"
+    needs = _needs(True, True, True)
+
+    def __init__(self):
+        super().__init__(True, True, True)
+        self.name = "maxmin_balanced"
+
+    def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
+        ids, _ = unlabelled_budget(pool, k)
+        u, blocks = maxmin_terms(pool, True, True, True, self.name)
+        u, blocks = balance_terms(u, blocks, ids, np.flatnonzero(pool.labelled))
+        return self.select_terms(pool, k, rng, u, blocks)
 
 
 class MaxMinStrategy(MaxMin):

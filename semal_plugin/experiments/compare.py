@@ -1,7 +1,7 @@
 """The paper's experiments as one sweep: strategies x seeds (x granularities) on one scene.
 
-Each run is an independent, picklable RunConfig handed to an executor (in-process, or a local
-process pool with `workers > 1`), so a sweep can go to a distributed engine unchanged. Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
+Each run is an independent, picklable RunConfig handed to an executor: in-process, a local process
+pool (`workers > 1`), or a Ray cluster (`backend="ray"`, semal_plugin.experiments.ray_sweep). Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
 the round-0 pool by construction (it depends only on the seed); the first finished round 0 of a
 seed is also reused by the others (same pool, same training seed: the same field).
 """
@@ -9,10 +9,12 @@ seed is also reused by the others (same pool, same training seed: the same field
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from ..atomic import atomic_write_json
 from ..errors import InputError
@@ -32,8 +34,19 @@ class SweepConfig(RunConfig):
     granularities: list[Granularity] = field(default_factory=lambda: ["superpixel"])
     output: Path = Path("runs/compare")
     """sweep directory: runs/<granularity>-<strategy>-seed<seed>/ and the report files"""
+    pixels_per_region: int | None = None
+    """pixels rendered per region when scoring; None (the default here) scores every pixel, the
+    paper's protocol; 32 is the fast estimator that `run` uses"""
     workers: int = 1
-    """runs in parallel (local processes); 1 runs in this process"""
+    """runs in parallel (local processes, --backend local); 1 runs in this process"""
+    backend: Literal["local", "ray"] = "local"
+    """local: this machine; ray: each round of each run is a Ray task (README, "Running a sweep on a cluster")"""
+    address: str | None = None
+    """Ray cluster to join ("auto", "ray://HOST:PORT"); default: start a local Ray instance"""
+    cpus_per_run: float = 1.0
+    """CPUs Ray reserves for each task (and torch's threads in it)"""
+    gpus_per_run: float = 0.0
+    """GPUs Ray reserves for each task (fractions share a GPU)"""
 
     def base(self) -> RunConfig:
         """The run config the sweep's runs share."""
@@ -50,6 +63,14 @@ class SweepConfig(RunConfig):
             get_strategy(name)
         if self.workers < 1:
             raise InputError(f"--workers must be at least 1, got {self.workers}")
+        if self.cpus_per_run <= 0 or self.gpus_per_run < 0:
+            raise InputError(f"--cpus-per-run must be positive and --gpus-per-run not negative, got {self.cpus_per_run} and {self.gpus_per_run}")
+        if self.backend == "local" and self.address is not None:
+            raise InputError("--address names a Ray cluster: use it with --backend ray")
+        if self.backend == "ray" and importlib.util.find_spec("ray") is None:
+            raise InputError("--backend ray needs Ray: pip install 'semal-plugin[ray]' (or bash scripts/setup.sh --with-ray)")
+        for seed in self.seeds:
+            dataclasses.replace(self.base(), seed=seed, output=Path(self.output) / "runs").resolved().validate()
 
 
 def sweep_specs(base: RunConfig, strategies: list[str], seeds: list[int], granularities: list[str], out: Path) -> list[RunConfig]:
@@ -115,7 +136,12 @@ def compare(sweep: SweepConfig, console) -> dict:
     sweep.validate()
     out = Path(sweep.output)
     specs = sweep_specs(sweep.base().resolved(), list(sweep.strategies), list(sweep.seeds), list(sweep.granularities), out)
-    dirs = run_sweep(specs, workers=sweep.workers)
+    if sweep.backend == "ray":
+        from .ray_sweep import run_sweep_ray
+
+        dirs = run_sweep_ray([s.resolved() for s in specs], sweep.address, sweep.cpus_per_run, sweep.gpus_per_run, console)
+    else:
+        dirs = run_sweep(specs, workers=sweep.workers)
     reduction = write_report(load_results(dirs), out)
     console.print(rich_table(reduction))
     console.print(f"report in [bold]{out}[/]: curves.png, reduction.md, reduction.json")

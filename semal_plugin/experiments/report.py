@@ -39,7 +39,8 @@ DISPLAY = {
     "coreset": "CoreSet",
     "entropy_feature": "Entropy+Feature",
     "entropy_spatial": "Entropy+Spatial",
-    "maxmin": "MaxMin (ours)",
+    "maxmin": "MaxMin (paper)",
+    "maxmin_balanced": "MaxMin balanced (ours)",
 }
 # Paper Table 3: which distance terms each variant uses (Entropy, Feature, Spatial).
 ABLATION = {
@@ -84,6 +85,8 @@ def load_results(run_dirs: list[Path]) -> list[RunResult]:
                 raise InputError(f"{d / 'config.json'} has no '{key}' entry")
         if not isinstance(metrics.get("rounds"), list) or not metrics["rounds"]:
             raise InputError(f"{d / 'metrics.json'} has no finished rounds")
+        if any(row.get("miou") is None for row in metrics["rounds"]):
+            raise InputError(f"{d / 'metrics.json'} has rounds without an mIoU (no labelled test frames): there is nothing to compare")
         results.append(RunResult(str(config["strategy"]), int(config["seed"]), str(config["granularity"]), metrics))
     return results
 

@@ -70,6 +70,13 @@ class FieldModel(ABC):
         return cls.presets[name]
 
     @classmethod
+    def check_config(cls, config: FieldConfig) -> None:
+        """Refuse, with one InputError naming the option, a config this adapter cannot run; called
+        before a run writes anything. Adapters with options of their own extend it."""
+        if config.image_width < 0:
+            raise InputError(f"--model-config.image-width must be 0 (the scene's width) or positive, got {config.image_width}")
+
+    @classmethod
     @abstractmethod
     def create(cls, scene: Scene, config: FieldConfig, device: torch.device, seed: int) -> "FieldModel":
         """An untrained field for this scene (its classes and bounds) with this config."""

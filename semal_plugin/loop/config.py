@@ -19,6 +19,7 @@ from ..field.checkpoint import config_from_dict
 
 DataKind = Literal["synthetic", "replica", "scannet", "nerfstudio"]
 Granularity = Literal["superpixel", "image"]
+Oracle = Literal["ground_truth", "person"]
 
 
 @dataclass
@@ -54,6 +55,12 @@ class RunConfig:
     pixels_per_region: int | None = 32
     """pixels rendered per region when scoring (seeded subset); None scores every pixel"""
     progress: bool = True
+    oracle: Oracle = "ground_truth"
+    """who labels the chosen regions: the scene's ground truth, or a person (the run stops at each labelling step: `semal-plugin label`, then --resume)"""
+    classes: Path | None = None
+    """class names {"id": "name"} (JSON) for --data replica or nerfstudio; a scene without labels (--oracle person) takes its classes from here"""
+    allow_partial: bool = False
+    """with --oracle person and --resume: go on although regions of the step are not labelled (spent budget, no labels)"""
 
     def resolved(self) -> "RunConfig":
         """The output folder and the model config filled in, and the config checked."""
@@ -66,6 +73,29 @@ class RunConfig:
         out = self.output if self.output is not None else Path("runs") / f"{self.model}-{self.strategy}-{self.granularity}-seed{self.seed}"
         return dataclasses.replace(self, output=Path(out), model_config=cfg)
 
+    def validate(self) -> None:
+        """Every option checked (config resolved) before a run reads a scene or writes a file."""
+        if self.rounds < 1:
+            raise InputError(f"--rounds must be at least 1, got {self.rounds}")
+        for name in ("initial_fraction", "round_fraction"):
+            v = getattr(self, name)
+            if not 0 < v <= 1:
+                raise InputError(f"--{name.replace('_', '-')} must lie in (0, 1], got {v}")
+        if self.pixels_per_region is not None and self.pixels_per_region < 1:
+            raise InputError(f"--pixels-per-region must be positive, got {self.pixels_per_region}")
+        if self.superpixels < 1:
+            raise InputError(f"--superpixels must be at least 1 per image, got {self.superpixels}")
+        for name in ("seed", "scene_seed"):
+            if getattr(self, name) < 0:
+                raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {getattr(self, name)}")
+        if self.output == Path("."):
+            raise InputError("--output must name a run directory, not the current directory")
+        if self.classes is not None and self.data not in ("replica", "nerfstudio"):
+            raise InputError(f"--classes applies to --data replica or nerfstudio, not {self.data}")
+        if self.classes is not None and not Path(self.classes).is_file():
+            raise InputError(f"{self.classes}: --classes file not found")
+        get_adapter(self.model).check_config(self.model_config)
+
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}
@@ -77,7 +107,7 @@ class RunConfig:
             raise TypeError(f"expected a JSON object, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
         kw = {k: v for k, v in d.items() if k in names}
-        for k in ("data_path", "output"):
+        for k in ("data_path", "output", "classes"):
             if kw.get(k) is not None:
                 kw[k] = Path(kw[k])
         if isinstance(kw.get("model_config"), dict):
@@ -90,7 +120,10 @@ def working_scene(config: RunConfig):
     upsampled). `config` must be resolved."""
     from ..scene import load_scene
 
-    scene = load_scene(config.data, config.data_path, seed=config.scene_seed)
+    options = {} if config.classes is None else {"classes_file": Path(config.classes)}
+    if config.oracle == "person" and config.data in ("replica", "nerfstudio"):
+        options["labels_optional"] = True  # a person labels the scene: it may have no labels yet
+    scene = load_scene(config.data, config.data_path, seed=config.scene_seed, **options)
     width = config.model_config.image_width
     w, h = scene.image_size
     if 0 < width < w:

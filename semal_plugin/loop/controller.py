@@ -1,5 +1,9 @@
 """The active-learning loop (paper Sec. III, Alg. 1): train -> score -> select -> oracle -> retrain.
 
+With `oracle="person"` the loop stops at every labelling step (before round 0 for the random
+initial pool, after each selection) and goes on with --resume once a person has labelled the
+step's regions (`semal-plugin label`; README, Labelling with a person).
+
 A run is a pure function of its resolved RunConfig: config in, run directory out (layout in
 semal_plugin.loop.rundir), so a sweep can hand runs to any executor.
 """
@@ -7,6 +11,7 @@ semal_plugin.loop.rundir), so a sweep can hand runs to any executor.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from pathlib import Path
 
@@ -21,7 +26,7 @@ from ..scene import Scene, cache_root
 from ..strategies.base import get_strategy
 from .config import RunConfig, working_scene
 from .metrics import evaluate
-from .oracle import GroundTruthOracle
+from .oracle import GroundTruthOracle, PersonOracle
 from .pool import LabelledPool
 from .regions import Regions, SeedsParams, cached_regions
 from .rundir import RunDir
@@ -33,15 +38,51 @@ def budget(fraction: float, num_regions: int) -> int:
     return max(1, int(round(fraction * num_regions)))
 
 
-def _validate(config: RunConfig) -> None:
-    if config.rounds < 1:
-        raise InputError(f"--rounds must be at least 1, got {config.rounds}")
-    for name in ("initial_fraction", "round_fraction"):
-        v = getattr(config, name)
-        if not 0 < v <= 1:
-            raise InputError(f"--{name.replace('_', '-')} must lie in (0, 1], got {v}")
-    if config.pixels_per_region is not None and config.pixels_per_region < 1:
-        raise InputError(f"--pixels-per-region must be positive, got {config.pixels_per_region}")
+def check_budget(config: RunConfig, num_regions: int) -> None:
+    """Refuse rounds that would find nothing left to select (the pool is full before them)."""
+    n0 = min(num_regions, budget(config.initial_fraction, num_regions))
+    k = budget(config.round_fraction, num_regions)
+    possible = 1 + -(-(num_regions - n0) // k)  # round 0, then rounds while regions remain
+    if config.rounds > possible:
+        raise InputError(
+            f"--rounds {config.rounds} is more than this budget allows: {n0} of {num_regions} regions in round 0 and "
+            f"{k} a round label all of them by round {possible - 1}, so use --rounds {possible} or less"
+        )
+
+
+def check_output(rd: RunDir, resume: bool) -> None:
+    """The run directory can be used as asked, checked before anything is written."""
+    p = rd.path
+    if p.exists() and not p.is_dir():
+        raise InputError(f"{p}: is a file, not a run directory")
+    if resume:
+        if not rd.config_path.is_file():
+            raise InputError(f"{p}: not a run directory (no config.json): nothing to resume")
+        return
+    if rd.config_path.exists():
+        raise InputError(f"{p} already holds a run: pass --resume {p} to continue it, or choose another --output")
+    if p.is_dir() and any(p.iterdir()):
+        raise InputError(f"{p}: holds files but no run (no config.json); choose an empty or new --output")
+    parent = p
+    while not parent.exists():
+        parent = parent.parent
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{parent}: not writable, so the run directory {p} cannot be created there")
+
+
+def check_step_labelled(store, step: int, config: RunConfig) -> bool:
+    """Resuming a person's run: every region of the step it stopped at must be labelled, unless
+    --allow-partial (checked before anything is written). False when that step does not exist yet."""
+    if step >= config.rounds or not store.step_exists(step):
+        return False
+    waiting, total = len(store.unlabelled(step)), len(store.step_regions(step))
+    if waiting and not config.allow_partial:
+        p = store.run.path
+        raise InputError(
+            f"{p}: {waiting} of the {total} regions of labelling step {step} are not labelled yet: label them with "
+            f"`semal-plugin label --run {p}` (or `semal-plugin label import`), or pass --allow-partial to go on with what is there"
+        )
+    return True
 
 
 def dataset_summary(config: RunConfig, scene: Scene, regions: Regions) -> dict:
@@ -63,12 +104,22 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
     """Run (or resume) the active-learning loop; returns the run directory."""
     console = console or Console()
     config = config.resolved()
-    _validate(config)
+    config.validate()
     rd = RunDir(config.output)
+    check_output(rd, resume)
+    stored_rounds = None
     if resume:
-        config = dataclasses.replace(rd.read_config(), progress=config.progress)
-    elif rd.config_path.exists():
-        raise InputError(f"{rd.path} already holds a run: pass --resume {rd.path} to continue it, or choose another --output")
+        # The stored config, with what resuming may change: more rounds, the device, the progress bar.
+        stored = rd.read_config()
+        stored_rounds = stored.rounds
+        config = dataclasses.replace(
+            stored, rounds=config.rounds, device=config.device, progress=config.progress, allow_partial=config.allow_partial
+        )
+        finished = len((rd.read_metrics() or {"rounds": []})["rounds"])
+        if config.rounds < finished:
+            raise InputError(f"{rd.path} has {finished} finished rounds; --rounds {config.rounds} would leave some out")
+    if config.allow_partial and config.oracle != "person":
+        raise InputError("--allow-partial applies only to --oracle person runs (the ground truth labels every region)")
     adapter = get_adapter(config.model)
     if not adapter.trainable:  # refuse before anything is written to the run directory
         raise InputError(f"model '{config.model}' renders a field but cannot train one, and every round retrains: choose a trainable --model")
@@ -77,13 +128,27 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
     scene = working_scene(config)
     train_labels = scene.labels[scene.train_ids]
     regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
-    oracle = GroundTruthOracle(train_labels, regions)
+    person = config.oracle == "person"
+    oracle = None if person else GroundTruthOracle(train_labels, regions)
     R = regions.num_regions
+    check_budget(config, R)
+    if person:
+        from ..labelling.store import LabelStore
 
-    rd.path.mkdir(parents=True, exist_ok=True)
+        store = LabelStore(rd, regions)
+        checked = resume and check_step_labelled(store, len((rd.read_metrics() or {"rounds": []})["rounds"]), config)
+    if not len(scene.test_ids) and config.progress:
+        console.print(f"[yellow]scene '{scene.name}' has no held-out test frames: rounds are trained and select, but mIoU is not evaluated (null)[/]")
+
+    try:
+        rd.path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{rd.path}: cannot create the run directory ({e.strerror})") from None
     if not resume:
         rd.write_config(config)
         regions.save(rd.regions_path)
+    elif config.rounds != stored_rounds:
+        rd.write_config(config)  # more rounds than stored: config.json says what the run now is
     metrics = rd.read_metrics() or {"dataset": dataset_summary(config, scene, regions), "rounds": []}
 
     # The pool of round k: the random initial set plus every earlier selection (rundir docstring).
@@ -118,6 +183,17 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
 
     field = None
     for k in range(start, config.rounds):
+        if person:
+            waiting = store.unlabelled(k)
+            if len(waiting) and not (checked and k == start):  # check_step_labelled let this step through
+                pool.save(rd.pool_path)
+                console.print(
+                    f"Round {k} waits for a person: label the {len(waiting)} regions of labelling step {k} with "
+                    f"`semal-plugin label --run {rd.path}`, then go on with `semal-plugin run --resume {rd.path}`.",
+                    soft_wrap=True, markup=False, highlight=False,
+                )
+                return rd.path
+            oracle = PersonOracle(store.read_all(), regions)
         row = {"round": k, "labelled_regions": int(pool.labelled.sum()), "labelled_fraction": oracle.labelled_fraction(pool)}
         torch.manual_seed(config.seed)
         if field is None or config.retrain == "scratch":
@@ -152,8 +228,8 @@ def rounds_table(metrics: dict) -> Table:
         t.add_row(
             str(r["round"]),
             f"{100 * r['labelled_fraction']:.2f}%",
-            f"{100 * r['miou']:.2f}",
-            f"{100 * r['accuracy']:.2f}",
+            "-" if r["miou"] is None else f"{100 * r['miou']:.2f}",
+            "-" if r["accuracy"] is None else f"{100 * r['accuracy']:.2f}",
             "-" if r.get("psnr") is None else f"{r['psnr']:.2f}",
             f"{r['train_seconds']:.1f}",
             f"{r['score_seconds']:.2f}",

@@ -41,7 +41,8 @@ def compute_metrics(gt: np.ndarray, pred: np.ndarray, num_classes: int) -> Segme
 
 
 def evaluate(field, scene, frames: np.ndarray) -> dict:
-    """Held-out mIoU, per-class IoU, accuracy and PSNR of a FieldModel over whole rendered frames."""
+    """Held-out mIoU, per-class IoU, accuracy and PSNR of a FieldModel over whole rendered frames;
+    None (JSON null) for what cannot be measured: no frames, or no labelled pixel in them."""
     import torch
 
     conf = np.zeros((scene.num_classes, scene.num_classes), np.int64)
@@ -56,9 +57,10 @@ def evaluate(field, scene, frames: np.ndarray) -> dict:
             npx += gt.numel()
     m = SegmentationMetrics.from_confusion(conf)
     psnr = -10 * math.log10(se / npx) if npx and se > 0 else None
+    labelled = conf.sum() > 0  # no frames, or frames without any labelled pixel: nothing measured
     return {
-        "miou": m.miou,
+        "miou": m.miou if labelled and np.isfinite(m.miou) else None,
         "per_class_iou": {n: (None if np.isnan(v) else float(v)) for n, v in zip(scene.class_names, m.per_class_iou)},
-        "accuracy": m.accuracy,
+        "accuracy": m.accuracy if labelled else None,
         "psnr": psnr,
     }

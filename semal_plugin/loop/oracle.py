@@ -1,4 +1,10 @@
-"""The simulated annotator: reveals ground-truth labels of the regions in the labelled pool."""
+"""The annotators of the loop (paper Alg. 1's oracle). Both give per-frame training label maps for
+the regions of the labelled pool and the share of pixels they labelled:
+
+- GroundTruthOracle, the simulated annotator: reveals ground-truth labels of the pooled regions;
+- PersonOracle: what a person gave the pooled regions with `semal-plugin label` (or `label import`),
+  read from the run directory's labels/ (semal_plugin.labelling.store).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,8 @@ import numpy as np
 
 from .pool import UNLABELLED, LabelledPool
 from .regions import Regions
+
+NOT_LABELLED = -2  # a person's label map: not labelled yet; -1 = void / skip; 0..C-1 = class
 
 
 class GroundTruthOracle:
@@ -25,3 +33,28 @@ class GroundTruthOracle:
 
     def labelled_fraction(self, pool: LabelledPool) -> float:
         return float(self.valid_pixels[pool.labelled].sum() / max(self.total_valid, 1))
+
+
+class PersonOracle:
+    """A person's labels: `person_labels` [n_train, H, W] holds -2 (not labelled yet), -1 (void /
+    skip) or a class 0..C-1 per pixel. Only pixels of pooled regions are used, so labels given to
+    regions outside the pool never reach training."""
+
+    def __init__(self, person_labels: np.ndarray, regions: Regions):
+        if person_labels.shape != regions.maps.shape:
+            raise ValueError(f"labels {person_labels.shape} and regions {regions.maps.shape} differ in shape")
+        self.labels = person_labels
+        self.regions = regions
+
+    def _classed(self, pool: LabelledPool) -> np.ndarray:
+        return pool.labelled[self.regions.maps] & (self.labels >= 0)
+
+    def label_maps(self, pool: LabelledPool) -> np.ndarray:
+        """Per-frame training label maps: the person's classes inside pooled regions, -1 elsewhere
+        (void / skip and not-yet-labelled pixels train colour only)."""
+        return np.where(self._classed(pool), self.labels, UNLABELLED).astype(np.int64)
+
+    def labelled_fraction(self, pool: LabelledPool) -> float:
+        """Share of all training pixels that the person gave a class (void / skip pixels are spent
+        budget but not labelled; without ground truth, void pixels are not known in advance)."""
+        return float(self._classed(pool).sum() / max(self.labels.size, 1))

@@ -11,6 +11,16 @@
     rounds/<k>/field.ckpt        the field trained on the pool of round k
     rounds/<k>/selected.npy      region ids chosen with that field for round k+1 (absent in the last)
 
+and in a run with --oracle person (semal_plugin.labelling.store; README, Labelling with a person):
+
+    labels/frame_<t>.npy         int16 [H, W] per training frame t at the working size: -2 not
+                                 labelled yet, -1 void / skip, 0..C-1 the class a person gave
+    labels/.lock                 the lock every writer of labels/ holds
+    label-export/<k>/            `semal-plugin label export` of labelling step k (default folder):
+                                 manifest.json, images/, masks/, regions/, labelmap.txt
+
+Labelling step k is what round k waits for: step 0 = initial.npy, step k = rounds/<k-1>/selected.npy.
+
 The pool of round k is initial.npy plus rounds/<j>/selected.npy for j < k, so a run that stopped
 anywhere resumes exactly (`--resume DIR`).
 """
@@ -68,6 +78,13 @@ class RunDir:
     def selected_path(self, k: int) -> Path:
         return self.round_dir(k) / "selected.npy"
 
+    def require(self) -> None:
+        """InputError unless this is a run directory."""
+        if not self.path.is_dir():
+            raise InputError(f"{self.path}: not a run directory ({'a file' if self.path.exists() else 'it does not exist'})")
+        if not self.config_path.is_file():
+            raise InputError(f"{self.path}: not a run directory (no config.json)")
+
     def read_config(self) -> RunConfig:
         p = self.config_path
         try:
@@ -96,9 +113,16 @@ class RunDir:
         if not p.exists():
             return None
         try:
-            return json.loads(p.read_text())
-        except json.JSONDecodeError as e:
+            m = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{p}: not valid JSON ({e})") from None
+        rows = m.get("rounds") if isinstance(m, dict) else None
+        if not isinstance(rows, list) or not isinstance(m.get("dataset"), dict):
+            raise InputError(f"{p}: not a semal-plugin metrics file (it needs 'dataset' and a 'rounds' list)")
+        for k, row in enumerate(rows):
+            if not (isinstance(row, dict) and row.get("round") == k):
+                raise InputError(f"{p}: row {k} of 'rounds' is not round {k}'s metrics")
+        return m
 
     def write_metrics(self, metrics: dict) -> None:
         atomic_write_json(self.metrics_path, metrics)
@@ -144,6 +168,7 @@ class OpenRun:
 def open_run(path: Path, device: str = "auto") -> OpenRun:
     """Open a run for reading; fields load on `device` (a CUDA-trained run opens on a CPU machine)."""
     run = RunDir(path)
+    run.require()
     config = run.read_config()
     regions = Regions.load(run.regions_path)
     pool = LabelledPool.load(run.pool_path)

@@ -16,7 +16,6 @@ from .nerfstudio import load_nerfstudio
 from .replica import load_replica
 from .scannet import load_scannet
 from .scene import VOID, Scene
-from .synthetic import default_cache_dir, generate_synthetic, synthetic_scene
 
 KINDS = ("synthetic", "replica", "scannet", "nerfstudio")
 
@@ -27,6 +26,8 @@ def load_scene(kind: str, path: Path | None, seed: int = 0, **options: Any) -> S
     `options`: width, height, num_frames, and cache_dir without a path). For the other kinds
     `options` go to the loader (e.g. train_stride; width/height for ScanNet)."""
     if kind == "synthetic":
+        from .synthetic import generate_synthetic, synthetic_scene  # Open3D's ray casting: only when asked
+
         if path is None:
             return synthetic_scene(seed=seed, **options)
         path = Path(path)
@@ -50,7 +51,4 @@ __all__ = [
     "load_replica",
     "load_scannet",
     "load_nerfstudio",
-    "generate_synthetic",
-    "synthetic_scene",
-    "default_cache_dir",
 ]

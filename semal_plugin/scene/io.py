@@ -131,6 +131,15 @@ def read_class_names(path: Path) -> dict[int, str]:
         raise InputError(f"{path}: cannot read class names ({e}).") from None
 
 
+def label_free_classes(names: dict[int, str], problem: str) -> tuple[list[int], list[str]]:
+    """The classes of a scene without labels (a person labels it): every entry of its class-name
+    file, in ascending id order. `problem` says why there are no labels, for the error."""
+    if not names:
+        raise InputError(f'{problem}, so its classes must come from --classes classes.json ({{"id": "name"}}).')
+    ids = sorted(names)
+    return ids, [names[i] for i in ids]
+
+
 def find_class_names(folders: Sequence[Path], filenames: Sequence[str]) -> dict[int, str]:
     for folder in folders:
         for name in filenames:
@@ -143,5 +152,41 @@ def check_same_size(arrays: Sequence[np.ndarray], files: Sequence[Path], referen
     for a, f in zip(arrays, files):
         if a.shape[:2] != reference:
             raise InputError(
-                f"{f}: image size {a.shape[1]}x{a.shape[0]} differs from {reference[1]}x{reference[0]}, the size of the first frame."
+                f"{f}: image size {a.shape[1]}x{a.shape[0]} differs from {reference[1]}x{reference[0]}, the size of the scene's other frames."
             )
+
+
+def modal_size(arrays: Sequence[np.ndarray]) -> tuple[int, int]:
+    """The (H, W) most frames have: the reference that odd frames are blamed against."""
+    sizes = [a.shape[:2] for a in arrays]
+    return max(set(sizes), key=lambda s: (sizes.count(s), -sizes.index(s)))
+
+
+def check_depth_dtype(arrays: Sequence[np.ndarray], files: Sequence[Path], required=np.uint16) -> None:
+    """Depth frames of one scene share one encoding (`required`, e.g. 16-bit millimetres, or the
+    first frame's when None): a lone 8-bit frame would silently mix units."""
+    want = np.dtype(required) if required is not None else arrays[0].dtype
+    for a, f in zip(arrays, files):
+        if a.dtype != want:
+            bits = {np.dtype(np.uint8): "8-bit", np.dtype(np.uint16): "16-bit"}
+            raise InputError(
+                f"{f}: depth is {bits.get(a.dtype, str(a.dtype))} but must be {bits.get(want, str(want))} like the scene's other depth frames."
+            )
+
+
+def check_rigid(pose: np.ndarray, where: str, tol: float = 1e-3) -> None:
+    """A camera-to-world pose must be a finite rigid transform: orthonormal rotation with det +1,
+    last row 0 0 0 1. `where` names the file and frame (or line)."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4) or not np.isfinite(pose).all():
+        raise InputError(f"{where}: the pose is not a finite 4x4 matrix.")
+    R = pose[:3, :3]
+    if np.abs(pose[3] - [0.0, 0.0, 0.0, 1.0]).max() > tol:
+        problem = f"its last row is {' '.join(f'{v:g}' for v in pose[3])}, not 0 0 0 1"
+    elif np.abs(R.T @ R - np.eye(3)).max() > tol:
+        problem = "its rotation is not orthonormal"
+    elif abs(np.linalg.det(R) - 1.0) > tol:
+        problem = f"its rotation has determinant {np.linalg.det(R):.3g}, not 1"
+    else:
+        return
+    raise InputError(f"{where}: the pose is not a rigid camera-to-world transform ({problem}).")

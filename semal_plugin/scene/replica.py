@@ -3,6 +3,8 @@
     <scene>/Sequence_1/rgb/rgb_{i}.png                 colour
     <scene>/Sequence_1/depth/depth_{i}.png             uint16 millimetres (optional folder)
     <scene>/Sequence_1/semantic_class/semantic_class_{i}.png   uint8 raw class ids, 0 = void
+                                                       (optional with labels_optional: a scene a
+                                                       person labels; classes from classes_file)
     <scene>/Sequence_1/traj_w_c.txt                    one flattened 4x4 camera-to-world per line
 
 Only the chosen frames (train + test) are loaded; their raw ids are remapped to 0..C-1.
@@ -18,6 +20,8 @@ import numpy as np
 
 from ..errors import InputError
 from .io import (
+    check_depth_dtype,
+    check_rigid,
     check_same_size,
     find_class_names,
     frame_number,
@@ -26,9 +30,11 @@ from .io import (
     read_rgb,
     read_single,
     remap_labels,
+    label_free_classes,
+    modal_size,
     split_every,
 )
-from .scene import Scene
+from .scene import VOID, Scene
 
 _RGB = re.compile(r"rgb_(\d+)\.png")
 
@@ -47,11 +53,13 @@ def read_traj(path: Path) -> np.ndarray:
     """[N, 4, 4] camera-to-world poses from traj_w_c.txt (non-finite rows are kept; callers decide)."""
     if not path.is_file():
         raise InputError(f"{path}: file not found.")
+    if not path.read_text(errors="replace").strip():
+        raise InputError(f"{path}: the file is empty (expected one flattened 4x4 camera-to-world matrix per line).")
     try:
         rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except ValueError as e:
         raise InputError(f"{path}: cannot parse the poses ({e}).") from None
-    if rows.size == 0 or rows.shape[1] != 16:
+    if rows.shape[1] != 16:
         raise InputError(f"{path}: expected one flattened 4x4 matrix (16 numbers) per line, got {rows.shape[1]} per line.")
     return rows.reshape(-1, 4, 4)
 
@@ -65,9 +73,12 @@ def load_replica(
     far: float = 10.0,
     width: int | None = None,
     height: int | None = None,
+    labels_optional: bool = False,
 ) -> Scene:
     """Load a Replica sequence; `path` is the scene folder (holding Sequence_1/) or Sequence_1 itself.
-    `width`/`height` resize on load (the paper works at 320x240; Semantic-NeRF's renders are 640x480)."""
+    `width`/`height` resize on load (the paper works at 320x240; Semantic-NeRF's renders are 640x480).
+    With `labels_optional`, a sequence without semantic_class/ loads with every pixel void and the
+    classes of `classes_file` (or classes.json / info_semantic.json beside it): a person labels it."""
     path = Path(path)
     seq = _sequence_dir(path)
     numbers = sorted(
@@ -76,8 +87,19 @@ def load_replica(
     if not numbers:
         raise InputError(f"{seq / 'rgb'}: no rgb_<i>.png frames found.")
     has_depth = (seq / "depth").is_dir()
-    for i in numbers:  # every frame must be complete, chosen or not
-        needed = [seq / "semantic_class" / f"semantic_class_{i}.png"]
+    has_labels = not labels_optional or (seq / "semantic_class").is_dir()
+    # Every frame must be complete, chosen or not: a label or depth file without its rgb would
+    # silently shift the train/test split onto other frames.
+    pattern = {"semantic_class": re.compile(r"semantic_class_(\d+)\.png"), "depth": re.compile(r"depth_(\d+)\.png")}
+    have = set(numbers)
+    for sub, pat in pattern.items():
+        if (seq / sub).is_dir():
+            for f in sorted((seq / sub).iterdir()):
+                n = frame_number(f.name, pat)
+                if n is not None and n not in have:
+                    raise InputError(f"{seq / 'rgb' / f'rgb_{n}.png'}: missing ({f.name} has no rgb frame).")
+    for i in numbers:
+        needed = [seq / "semantic_class" / f"semantic_class_{i}.png"] if has_labels else []
         if has_depth:
             needed.append(seq / "depth" / f"depth_{i}.png")
         for f in needed:
@@ -89,40 +111,48 @@ def load_replica(
     if numbers[-1] >= len(traj):
         raise InputError(f"{traj_file}: has {len(traj)} poses but frame rgb_{numbers[-1]}.png needs line {numbers[-1] + 1}.")
     for i in numbers:
-        if not np.isfinite(traj[i]).all():
-            raise InputError(f"{traj_file}: the pose on line {i + 1} (frame {i}) is not finite.")
+        check_rigid(traj[i], f"{traj_file}, line {i + 1} (frame {i})")
 
     train_pos, test_pos = split_every(len(numbers), train_stride, test_offset)
     chosen = np.union1d(train_pos, test_pos)
     frames = [numbers[k] for k in chosen]
 
-    ref = read_rgb(seq / "rgb" / f"rgb_{frames[0]}.png").shape[:2]
-    h, w = ref if width is None or height is None else (height, width)
+    def frame_files(i: int) -> list[Path]:  # rgb, then semantic_class (if any), then depth (if any)
+        files = [seq / "rgb" / f"rgb_{i}.png"] + ([seq / "semantic_class" / f"semantic_class_{i}.png"] if has_labels else [])
+        return files + ([seq / "depth" / f"depth_{i}.png"] if has_depth else [])
 
-    def read_frame(i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        files = [seq / "rgb" / f"rgb_{i}.png", seq / "semantic_class" / f"semantic_class_{i}.png"]
-        arrays = [read_rgb(files[0]), read_single(files[1], "semantic labels")]
-        if has_depth:
-            files.append(seq / "depth" / f"depth_{i}.png")
-            arrays.append(read_single(files[2], "depth"))
-        check_same_size(arrays, files, ref)
-        if (h, w) != ref:  # working size: colour by area, labels and depth by nearest neighbour
-            arrays = [cv2.resize(a, (w, h), interpolation=cv2.INTER_AREA if k == 0 else cv2.INTER_NEAREST)
-                      for k, a in enumerate(arrays)]  # fmt: skip
-        return arrays[0], arrays[1], arrays[2] if has_depth else None
+    def read_frame(i: int) -> list[np.ndarray]:
+        files = frame_files(i)
+        return [read_rgb(files[0])] + ([read_single(files[1], "semantic labels")] if has_labels else []) + (
+            [read_single(files[-1], "depth")] if has_depth else []
+        )
 
     loaded = parallel_map(read_frame, frames)
+    ref = modal_size([x[0] for x in loaded])
+    files = [frame_files(i) for i in frames]
+    for arrays, fs in zip(loaded, files):
+        check_same_size(arrays, fs, ref)
+    if has_depth:
+        check_depth_dtype([x[-1] for x in loaded], [fs[-1] for fs in files])  # uint16 millimetres
+    h, w = ref if width is None or height is None else (height, width)
+    if (h, w) != ref:  # working size: colour by area, labels and depth by nearest neighbour
+        loaded = [[cv2.resize(a, (w, h), interpolation=cv2.INTER_AREA if k == 0 else cv2.INTER_NEAREST)
+                   for k, a in enumerate(arrays)] for arrays in loaded]  # fmt: skip
     images = np.stack([x[0] for x in loaded])
-    raw = np.stack([x[1] for x in loaded])
+    raw = np.stack([x[1] for x in loaded]) if has_labels else None
     # mm -> m; 0 stays "no measurement"
-    depths = np.stack([x[2] for x in loaded]).astype(np.float32) / 1000.0 if has_depth else None
+    depths = np.stack([x[-1] for x in loaded]).astype(np.float32) / 1000.0 if has_depth else None
     del loaded
 
     if classes_file is not None:
         names = read_class_names(Path(classes_file))
     else:
         names = find_class_names([seq, seq.parent], ["classes.json", "info_semantic.json"])
-    labels, class_ids, class_names = remap_labels(raw, names, (0,), str(seq / "semantic_class"))
+    if has_labels:
+        labels, class_ids, class_names = remap_labels(raw, names, (0,), str(seq / "semantic_class"))
+    else:
+        class_ids, class_names = label_free_classes(names, f"{seq}: has no semantic_class/ folder (no labels)")
+        labels = np.full(images.shape[:3], VOID, np.int16)
 
     # hfov 90 deg: fx = fy = W/2. Semantic-NeRF's cx = (W-1)/2 is for rays through integer pixel
     # coordinates; our K is continuous with pixel centres at +0.5 (semal_plugin.geometry.rays), so

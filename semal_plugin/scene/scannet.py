@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
-from .io import check_same_size, parallel_map, read_rgb, read_single, remap_labels, split_every
+from .io import check_depth_dtype, check_rigid, check_same_size, modal_size, parallel_map, read_rgb, read_single, remap_labels, split_every
 from .scene import Scene
 
 LABEL_MAP_NAME = "scannetv2-labels.combined.tsv"
@@ -34,7 +34,11 @@ def read_label_map(path: Path) -> tuple[dict[int, int], dict[int, str]]:
     """ScanNet id -> NYU40 id, and NYU40 id -> NYU40 class name, from the combined tsv."""
     try:
         with open(path, newline="") as f:
-            rows = list(csv.DictReader(f, delimiter="\t"))
+            reader = csv.DictReader(f, delimiter="\t")
+            rows = list(reader)
+            missing = {"id", "nyu40id"} - set(reader.fieldnames or ())
+        if missing:
+            raise InputError(f"{path}: the ScanNet label map has no column {' or '.join(sorted(missing))} (needs tab-separated columns id and nyu40id).")
         to_nyu = {int(r["id"]): int(r["nyu40id"]) for r in rows if r.get("nyu40id", "").strip()}
         names = {int(r["nyu40id"]): r.get("nyu40class", "") or f"class_{r['nyu40id']}" for r in rows if r.get("nyu40id", "").strip()}
     except (OSError, KeyError, ValueError, TypeError) as e:
@@ -77,9 +81,11 @@ def load_scannet(
             raise InputError(f"{label_map}: label map file not found.")
     else:
         label_map = next((d / LABEL_MAP_NAME for d in (path, path.parent) if (d / LABEL_MAP_NAME).is_file()), None)
+    to_nyu, names = read_label_map(label_map) if label_map is not None else ({}, {})
     for sub in ("color", "pose", "label-filt"):
         if not (path / sub).is_dir():
             raise InputError(f"{path / sub}: folder not found (expected a ScanNet SensReader export).")
+    K = _read_matrix(path / "intrinsic" / "intrinsic_color.txt")[:3, :3].copy()  # before any image is read
     stems = {}
     for f in (path / "color").iterdir():
         m = _FRAME.fullmatch(f.name)
@@ -96,6 +102,7 @@ def load_scannet(
         if not np.isfinite(pose).all():  # SensReader writes -inf for frames the tracker lost
             skipped += 1
             continue
+        check_rigid(pose, f"{path / 'pose' / f'{i}.txt'} (frame {i})")
         for f in [path / "label-filt" / f"{i}.png"] + ([path / "depth" / f"{i}.png"] if has_depth else []):
             if not f.is_file():
                 raise InputError(f"{f}: missing (colour frame {stems[i].name} has no matching file).")
@@ -115,7 +122,7 @@ def load_scannet(
 
     color_files = [stems[i] for i in frames]
     colors = parallel_map(read_rgb, color_files)
-    h0, w0 = colors[0].shape[:2]
+    h0, w0 = modal_size(colors)
     check_same_size(colors, color_files, (h0, w0))
     area = cv2.INTER_AREA if width < w0 else cv2.INTER_LINEAR
     images = np.stack([cv2.resize(c, (width, height), interpolation=area) for c in colors])
@@ -131,18 +138,18 @@ def load_scannet(
     if has_depth:
         # Depth (640x480) is resized onto the colour working grid, as Semantic-NeRF's ScanNet loader does.
         depth_files = [path / "depth" / f"{i}.png" for i in frames]
-        depths = np.stack(parallel_map(lambda f: nearest(read_single(f, "depth")), depth_files)).astype(np.float32) / 1000.0
+        raw_depths = parallel_map(lambda f: read_single(f, "depth"), depth_files)
+        check_depth_dtype(raw_depths, depth_files)  # uint16 millimetres
+        depths = np.stack([nearest(d) for d in raw_depths]).astype(np.float32) / 1000.0
+        del raw_depths
 
-    names: dict[int, str] = {}
-    if label_map is not None:
-        to_nyu, names = read_label_map(label_map)
+    if to_nyu:
         lut = np.zeros(max(int(raw.max()), max(to_nyu)) + 1, dtype=np.int32)  # unknown ids -> 0 = void
         for sid, nid in to_nyu.items():
             lut[sid] = nid
         raw = lut[raw]
     labels, class_ids, class_names = remap_labels(raw, names, (0,), str(path / "label-filt"))
 
-    K = _read_matrix(path / "intrinsic" / "intrinsic_color.txt")[:3, :3].copy()
     # ScanNet's K puts pixel centres at integers; ours at +0.5 (semal_plugin.geometry.rays), then scale to the working size.
     K[0, 2] += 0.5
     K[1, 2] += 0.5

@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..field import FieldModel
 from ..geometry.rays import pixel_rays
 from ..scene import Scene
+from ..loop.rundir import RunDir, open_run
 from ..loop.scoring import pixel_entropy
 
 HIGHLIGHT = np.array([255, 0, 255], dtype=np.uint8)  # selected regions; reserved, no class gets it
@@ -209,6 +210,7 @@ def selected_rounds(run_dir: Path) -> list[int]:
 
 def resolve_round(run_dir: Path, round: int | None) -> int:
     """The requested round, or the latest one with a selection."""
+    RunDir(run_dir).require()
     have = selected_rounds(run_dir)
     if not have:
         raise InputError(f"{Path(run_dir) / 'rounds'} holds no <k>/selected.npy: this run has selected nothing yet")
@@ -291,7 +293,6 @@ def export_run(
     """Export the selection made with round `round`'s field (default: the latest round that
     selected) into out_dir (default run_dir/export/round<k>); with `onnx`, the field itself too
     (field.onnx, for the `onnx` adapter and other runtimes). Returns out_dir."""
-    from ..loop.rundir import open_run
 
     run_dir = Path(run_dir)
     k = resolve_round(run_dir, round)

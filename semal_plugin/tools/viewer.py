@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import sys
 from pathlib import Path
 
@@ -13,8 +14,45 @@ import open3d as o3d
 from .export import default_export_dir, export_run, resolve_round
 
 
-def _has_display() -> bool:
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+def display_problem() -> str | None:
+    """Why no window can open here, or None when a display server answers. A DISPLAY with no X
+    server behind it would make Open3D fall back to offscreen rendering and hang."""
+    if sys.platform in ("darwin", "win32"):
+        return None
+    wayland = os.environ.get("WAYLAND_DISPLAY")
+    if wayland:
+        sock = Path(wayland) if wayland.startswith("/") else Path(os.environ.get("XDG_RUNTIME_DIR", "/nonexistent")) / wayland
+        if sock.exists():
+            return None
+    display = os.environ.get("DISPLAY")
+    if not display:
+        return "No display here (DISPLAY and WAYLAND_DISPLAY are unset)."
+    if _x_server_answers(display):
+        return None
+    return f"No display here: DISPLAY={display} is set, but no X server answers there."
+
+
+def _x_server_answers(display: str, timeout: float = 1.0) -> bool:
+    """Whether a connection to the X server of `display` ([host]:N[.screen]) opens."""
+    host, _, rest = display.rpartition(":")
+    try:
+        number = int(rest.split(".")[0])
+    except ValueError:
+        return False
+    try:
+        if host in ("", "unix"):
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+                s.settimeout(timeout)
+                path = f"/tmp/.X11-unix/X{number}"
+                try:
+                    s.connect(path)
+                except OSError:
+                    s.connect("\0" + path)  # Linux's abstract socket namespace
+            return True
+        with socket.create_connection((host, 6000 + number), timeout=timeout):
+            return True
+    except OSError:
+        return False
 
 
 def view_run(run_dir: Path, round: int | None = None) -> str:
@@ -25,7 +63,8 @@ def view_run(run_dir: Path, round: int | None = None) -> str:
     points, cameras = d / "points.ply", d / "cameras.ply"
     if not (points.is_file() and cameras.is_file()):
         export_run(run_dir, k)
-    if _has_display():
+    problem = display_problem()
+    if problem is None:
         o3d.visualization.draw_geometries(
             [o3d.io.read_point_cloud(str(points)), o3d.io.read_line_set(str(cameras))],
             window_name=f"semal-plugin: {Path(run_dir).name} round {k}",
@@ -36,7 +75,7 @@ def view_run(run_dir: Path, round: int | None = None) -> str:
         f"[o3d.io.read_point_cloud({json.dumps(str(points))}), o3d.io.read_line_set({json.dumps(str(cameras))})])"
     )
     return (
-        "No display here (DISPLAY and WAYLAND_DISPLAY are unset). On a machine with a display, open\n"
+        f"{problem} On a machine with a display, open\n"
         f"  {points}  (points: selected regions magenta, others by predicted class, see {d / 'legend.json'})\n"
         f"  {cameras}  (training cameras; magenta = frames with selected regions)\n"
         f"with: python -c '{cmd}'\n"

@@ -312,6 +312,7 @@ EXPECTED_NEEDS = {
     "maxmin": {"entropy", "features", "centroids"},
     "entropy_feature": {"entropy", "features"},
     "entropy_spatial": {"entropy", "centroids"},
+    "maxmin_balanced": {"entropy", "features", "centroids"},
 }
 
 

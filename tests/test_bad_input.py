@@ -1,0 +1,329 @@
+"""Bad input, table-driven: every row must end with exit status 2, exactly one line on stderr that
+names the problem (no traceback), and the watched directory byte for byte as it was (absent stays
+absent). New flags and file formats add their rows here."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+import pytest
+
+from scene_files import write_nerfstudio, write_scannet
+from semal_plugin.cli.main import main
+
+
+def cli(args, capsys) -> tuple[int, str]:
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in args])
+    return e.value.code, capsys.readouterr().err
+
+
+def snapshot(path: Path | None):
+    if path is None or not path.exists():
+        return None
+    if path.is_file():
+        return path.read_bytes()
+    return {p.relative_to(path): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+@dataclass
+class Ctx:
+    tmp: Path
+    scene: Path  # the tiny built-in room (Replica layout), read-only
+    run: Path  # a finished 2-round tiny run, read-only
+
+    def scene_copy(self) -> Path:
+        dst = self.tmp / "scene"
+        shutil.copytree(self.scene, dst)
+        return dst
+
+    def run_copy(self) -> Path:
+        dst = self.tmp / "run"
+        shutil.copytree(self.run, dst)
+        return dst
+
+    def base(self, out: Path, *extra) -> list:
+        return ["run", "--model", "hash_grid", "--preset", "tiny", "--strategy", "random", "--data", "replica",
+                "--data-path", self.scene, "--superpixels", "20", "--rounds", "2", "--output", out, "--no-progress", *extra]
+
+
+@dataclass
+class Case:
+    id: str
+    make: Callable[[Ctx], tuple[list, Path | None]]  # -> (argv, the directory that must not change)
+    expect: str  # in the one line of stderr
+
+
+def _traj_line(ctx: Ctx, line: int, matrix: np.ndarray):
+    scene = ctx.scene_copy()
+    traj = scene / "Sequence_1" / "traj_w_c.txt"
+    rows = np.loadtxt(traj)
+    rows[line] = matrix.reshape(16)
+    np.savetxt(traj, rows)
+    return ["info", "--data", "replica", "--data-path", scene], scene
+
+
+def _pose(ctx: Ctx, change) -> np.ndarray:
+    pose = np.loadtxt(ctx.scene / "Sequence_1" / "traj_w_c.txt")[3].reshape(4, 4)
+    change(pose)
+    return pose
+
+
+def _scene_edit(edit):
+    def make(ctx: Ctx):
+        scene = ctx.scene_copy()
+        edit(scene / "Sequence_1")
+        return ["info", "--data", "replica", "--data-path", scene], scene
+
+    return make
+
+
+def _nerfstudio(change):
+    def make(ctx: Ctx):
+        root = ctx.tmp / "ns"
+        write_nerfstudio(root)
+        meta = json.loads((root / "transforms.json").read_text())
+        change(meta)
+        (root / "transforms.json").write_text(json.dumps(meta))
+        return ["info", "--data", "nerfstudio", "--data-path", root], root
+
+    return make
+
+
+def _scannet(edit):
+    def make(ctx: Ctx):
+        root = ctx.tmp / "scene0000_00"
+        write_scannet(root)
+        edit(root)
+        return ["info", "--data", "scannet", "--data-path", root], root
+
+    return make
+
+
+def _run(*extra):
+    return lambda ctx: (ctx.base(ctx.tmp / "out", *extra), ctx.tmp / "out")
+
+
+def _on_run(prepare, *extra):
+    """A command on a copy of the finished run, after `prepare(run_dir)`."""
+
+    def make(ctx: Ctx):
+        run = ctx.run_copy()
+        prepare(run)
+        return [a if a != "RUN" else run for a in extra], run
+
+    return make
+
+
+def _compare(*extra):
+    return lambda ctx: (["compare", "--model", "hash_grid", "--preset", "tiny", "--data", "replica", "--data-path", ctx.scene,
+                         "--rounds", "2", "--superpixels", "20", "--output", ctx.tmp / "sweep", "--no-progress", *extra], ctx.tmp / "sweep")
+
+
+def _write(path: str, text: str):
+    return lambda run: (run / path).write_text(text)
+
+
+def _as_8bit(seq: Path):
+    d = cv2.imread(str(seq / "depth" / "depth_5.png"), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(seq / "depth" / "depth_5.png"), (d // 256).astype(np.uint8))
+
+
+def _odd_frame0(seq: Path):
+    im = cv2.imread(str(seq / "rgb" / "rgb_0.png"))
+    cv2.imwrite(str(seq / "rgb" / "rgb_0.png"), cv2.resize(im, (im.shape[1] + 2, im.shape[0])))
+
+
+def _set(key, value, frame=None):
+    def change(meta):
+        (meta if frame is None else meta["frames"][frame])[key] = value
+
+    return change
+
+
+def _person_run(ctx: Ctx) -> Path:
+    """A person's run (--oracle person) stopped at labelling step 0."""
+    out = ctx.tmp / "person"
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in ctx.base(out, "--oracle", "person", "--model-config.steps", "5")])
+    assert e.value.code == 0
+    return out
+
+
+def _on_person(prepare, *extra):
+    """A command on a person's run stopped at step 0, after `prepare(run_dir)`; PNGS = a label folder."""
+
+    def make(ctx: Ctx):
+        run = _person_run(ctx)
+        prepare(run)
+        return [{"RUN": run, "RUN/f": run / "f", "PNGS": ctx.tmp / "pngs"}.get(a, a) for a in extra], run
+
+    return make
+
+
+def _label_all(run: Path):
+    from semal_plugin.labelling.session import open_labelling
+
+    s = open_labelling(run).labeller
+    for r in s.region_ids:
+        s.label_region(int(s.store.regions.frames[r]), int(r), 0)
+
+
+def _label_pngs(change):
+    """Label PNGs for every frame of step 0 (all class 0), then `change(folder, labelling)`."""
+
+    def prepare(run: Path):
+        from semal_plugin.labelling.session import open_labelling
+
+        lab = open_labelling(run)
+        folder = run.parent / "pngs"
+        folder.mkdir()
+        for t in lab.labeller.frames:
+            cv2.imwrite(str(folder / f"{lab.frame_names[t]}.png"), np.ones(lab.regions.maps.shape[1:], np.uint8))
+        change(folder, lab)
+
+    return prepare
+
+
+def _png_of_first(image):
+    return lambda folder, lab: cv2.imwrite(str(folder / f"{lab.frame_names[lab.labeller.frames[0]]}.png"), image(lab.regions.maps.shape[1:]))
+
+
+def _png_of_unselected_frame(folder, lab):
+    t = next(t for t in range(lab.regions.maps.shape[0]) if t not in lab.labeller.frames)
+    cv2.imwrite(str(folder / f"{lab.frame_names[t]}.png"), np.ones(lab.regions.maps.shape[1:], np.uint8))
+
+
+def _bare_scene(ctx: Ctx) -> Path:
+    scene = ctx.scene_copy()
+    shutil.rmtree(scene / "Sequence_1" / "semantic_class")
+    (scene / "classes.json").unlink()
+    return scene
+
+
+CASES = [
+    # scenes: poses that are no rigid transform, incomplete frames, mixed depth encodings
+    Case("pose-zeros", lambda c: _traj_line(c, 3, np.zeros((4, 4))), "line 4 (frame 3)"),
+    Case("pose-scaled", lambda c: _traj_line(c, 3, _pose(c, lambda p: p[:3, :3].__imul__(2))), "not orthonormal"),
+    Case("pose-mirrored", lambda c: _traj_line(c, 3, _pose(c, lambda p: p[:3, 0].__imul__(-1))), "determinant"),
+    Case("pose-last-row", lambda c: _traj_line(c, 3, _pose(c, lambda p: p[3].__setitem__(0, 1.0))), "last row"),
+    Case("replica-rgb-missing", _scene_edit(lambda s: (s / "rgb" / "rgb_5.png").unlink()), "rgb_5.png: missing"),
+    Case("replica-depth-8bit", _scene_edit(_as_8bit), "depth_5.png: depth is 8-bit"),
+    Case("replica-odd-frame-0", _scene_edit(_odd_frame0), "rgb_0.png: image size"),
+    Case("replica-traj-empty", _scene_edit(lambda s: (s / "traj_w_c.txt").write_text("")), "traj_w_c.txt: the file is empty"),
+    Case("scannet-no-intrinsics", _scannet(lambda r: shutil.rmtree(r / "intrinsic")), "intrinsic_color.txt: file not found"),
+    Case("scannet-tsv-columns", _scannet(lambda r: (r / "scannetv2-labels.combined.tsv").write_text("a\tb\n1\t2\n")), "has no column id or nyu40id"),
+    Case("nerfstudio-negative-fl", _nerfstudio(_set("fl_x", -12.0)), "'fl_x' must be positive"),
+    Case("nerfstudio-fl-string", _nerfstudio(_set("fl_x", "12")), "'fl_x' must be a number"),
+    Case("nerfstudio-w-zero", _nerfstudio(_set("w", 0)), "'w' must be positive"),
+    Case("nerfstudio-frames-ints", _nerfstudio(_set("frames", [1, 2])), "frame 0 is not an object"),
+    Case("nerfstudio-file-path-int", _nerfstudio(_set("file_path", 3, frame=0)), "'file_path' must be a file path string"),
+    Case("nerfstudio-depth-scale-string", _nerfstudio(_set("depth_unit_scale_factor", "mm")), "'depth_unit_scale_factor' must be a number"),
+    Case("nerfstudio-matrix-string", _nerfstudio(_set("transform_matrix", "eye", frame=0)), "'transform_matrix' must be 4 rows"),
+    Case("nerfstudio-matrix-ragged", _nerfstudio(_set("transform_matrix", [[1, 0, 0], [0, 1, 0, 0]], frame=1)), "'transform_matrix' must be 4 rows"),
+    Case("nerfstudio-matrix-zero", _nerfstudio(_set("transform_matrix", np.zeros((4, 4)).tolist(), frame=1)), "not a rigid camera-to-world"),
+    # run options
+    Case("superpixels-0", _run("--superpixels", "0"), "--superpixels must be at least 1"),
+    Case("output-empty", lambda c: (c.base(""), None), "--output must name a run directory"),
+    Case("initial-fraction-all", _run("--initial-fraction", "1"), "--rounds 2 is more than this budget allows"),
+    Case("seed-negative", _run("--seed", "-1"), "--seed must be a non-negative integer"),
+    Case("scene-seed-negative", _run("--scene-seed", "-1"), "--scene-seed must be a non-negative integer"),
+    Case("rounds-0", _run("--rounds", "0"), "--rounds must be at least 1"),
+    Case("pixels-per-region-0", _run("--pixels-per-region", "0"), "--pixels-per-region must be positive"),
+    Case("image-width-negative", _run("--model-config.image-width", "-2"), "--model-config.image-width must be 0"),
+    Case("steps-negative", _run("--model-config.steps", "-1"), "--model-config.steps must be >= 0"),
+    Case("lr-zero", _run("--model-config.lr", "0"), "--model-config.lr must be > 0"),
+    Case("device-cuda", _run("--device", "cuda"), "device 'cuda' is not available"),
+    Case("device-mps", _run("--device", "mps"), "device 'mps' is not available"),
+    Case("device-unknown", _run("--device", "tpu9"), "unknown device 'tpu9'"),
+    Case("model-unknown", lambda c: (c.base(c.tmp / "out") + ["--model", "nerfx"], c.tmp / "out"), "unknown model 'nerfx'"),
+    Case("strategy-unknown", _run("--strategy", "maxmn"), "unknown strategy 'maxmn'"),
+    Case("preset-unknown", _run("--preset", "huge"), "unknown preset 'huge' for model 'hash_grid'"),
+    Case("model-cannot-train", lambda c: (c.base(c.tmp / "out") + ["--model", "onnx"], c.tmp / "out"), "cannot train"),
+    # run directories
+    Case("output-a-file", lambda c: ((c.tmp / "f").write_text("x"), c.base(c.tmp / "f"))[1:] + (c.tmp / "f",), "is a file"),
+    Case("output-unwritable", lambda c: (c.base("/proc/semal-plugin-test/run"), None), "cannot create the run directory"),
+    Case("output-old-run-without-config", _on_run(lambda r: (r / "config.json").unlink(), "run", "--model", "hash_grid", "--preset", "tiny",
+         "--strategy", "coreset", "--superpixels", "20", "--rounds", "2", "--output", "RUN", "--no-progress"), "holds files but no run"),
+    Case("output-holds-a-run", _on_run(lambda r: None, "run", "--model", "hash_grid", "--preset", "tiny", "--superpixels", "20",
+         "--rounds", "2", "--output", "RUN", "--no-progress"), "already holds a run"),
+    Case("resume-a-file", lambda c: ((c.tmp / "f").write_text("x"), ["run", "--resume", c.tmp / "f"])[1:] + (c.tmp / "f",), "not a run directory"),
+    Case("resume-missing", lambda c: (["run", "--resume", c.tmp / "nope"], c.tmp / "nope"), "not a run directory"),
+    Case("resume-config-list", _on_run(_write("config.json", "[]"), "run", "--resume", "RUN"), "not a valid run config"),
+    Case("resume-metrics-empty", _on_run(_write("metrics.json", "{}"), "run", "--resume", "RUN"), "not a semal-plugin metrics file"),
+    Case("resume-metrics-not-json", _on_run(_write("metrics.json", "{"), "run", "--resume", "RUN"), "metrics.json: not valid JSON"),
+    Case("resume-other-strategy", _on_run(lambda r: None, "run", "--resume", "RUN", "--strategy", "coreset"), "--strategy contradicts the run"),
+    Case("resume-other-model-config", _on_run(lambda r: None, "run", "--resume", "RUN", "--model-config.steps", "3"), "--model-config.* contradicts"),
+    Case("resume-fewer-rounds", _on_run(lambda r: None, "run", "--resume", "RUN", "--rounds", "1"), "has 2 finished rounds"),
+    Case("export-not-a-run", lambda c: ((c.tmp / "d").mkdir(), ["export", "--run", c.tmp / "d"])[1:] + (c.tmp / "d",), "not a run directory (no config.json)"),
+    Case("export-round-missing", _on_run(lambda r: None, "export", "--run", "RUN", "--round", "7"), "rounds with a selection are 0"),
+    # sweeps: every name and value checked before anything is trained or written
+    Case("compare-misspelled", _compare("--strategies", "random", "maxmn"), "unknown strategy 'maxmn'"),
+    Case("bench-train-data-without-path", lambda c: (["bench", "train", "--data", "replica"], None), "--data replica needs a path"),
+    Case("bench-render-scene-missing", lambda c: (["bench", "render", "--data", "replica", "--data-path", c.tmp / "nope"], None), "nope: directory not found"),
+    Case("compare-no-strategies", _compare("--strategies"), "--strategies needs at least one value"),
+    Case("compare-seed-twice", _compare("--strategies", "random", "--seeds", "0", "0"), "--seeds lists a value twice"),
+    Case("compare-workers-0", _compare("--strategies", "random", "--workers", "0"), "--workers must be at least 1"),
+    Case("compare-rounds-0", _compare("--strategies", "random", "--rounds", "0"), "--rounds must be at least 1"),
+    Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seed must be a non-negative integer"),
+    Case("compare-address-without-ray", _compare("--strategies", "random", "--address", "auto"), "--address names a Ray cluster"),
+    Case("compare-cpus-per-run-0", _compare("--strategies", "random", "--backend", "ray", "--cpus-per-run", "0"), "--cpus-per-run must be positive"),
+    # a person in the loop: runs, the labelling page and label PNGs from other tools
+    Case("person-resume-unlabelled", _on_person(lambda r: None, "run", "--resume", "RUN"), "regions of labelling step 0 are not labelled yet"),
+    Case("allow-partial-ground-truth", _run("--allow-partial"), "--allow-partial applies only to --oracle person"),
+    Case("classes-file-missing", lambda c: (c.base(c.tmp / "out", "--classes", c.tmp / "nope.json"), c.tmp / "out"), "--classes file not found"),
+    Case("classes-for-synthetic", lambda c: (c.base(c.tmp / "out", "--data", "synthetic", "--classes", c.scene / "classes.json"), c.tmp / "out"),
+         "--classes applies to --data replica or nerfstudio"),
+    Case("person-scene-without-classes", lambda c: (c.base(c.tmp / "out", "--data-path", _bare_scene(c), "--oracle", "person"), c.tmp / "out"),
+         "so its classes must come from --classes"),
+    Case("label-ground-truth-run", _on_run(lambda r: None, "label", "--run", "RUN"), "its labels come from the scene"),
+    Case("label-not-a-run", lambda c: ((c.tmp / "d").mkdir(), ["label", "--run", c.tmp / "d"])[1:] + (c.tmp / "d",), "not a run directory (no config.json)"),
+    Case("label-every-step-labelled", _on_person(_label_all, "label", "--run", "RUN"), "is at no labelling step"),
+    Case("label-step-missing", _on_person(lambda r: None, "label", "--run", "RUN", "--round", "5"), "there is no labelling step 5"),
+    Case("label-export-to-a-file", _on_person(lambda r: (r / "f").write_text("x"), "label", "export", "--run", "RUN", "--output", "RUN/f"),
+         "is a file, not a folder"),
+    Case("label-import-no-folder", _on_person(lambda r: None, "label", "import", "--run", "RUN", "--labels", "PNGS"), "not a folder of label PNGs"),
+    Case("label-import-wrong-size", _on_person(_label_pngs(_png_of_first(lambda hw: np.ones((hw[0], hw[1] + 3), np.uint8))), "label", "import",
+         "--run", "RUN", "--labels", "PNGS"), "the label image is 67x48 but the run's frames are 64x48"),
+    Case("label-import-class-outside", _on_person(_label_pngs(_png_of_first(lambda hw: np.full(hw, 99, np.uint8))), "label", "import",
+         "--run", "RUN", "--labels", "PNGS"), "value 99 at pixel"),
+    Case("label-import-unselected-frame", _on_person(_label_pngs(_png_of_unselected_frame), "label", "import", "--run", "RUN", "--labels", "PNGS"),
+         "has no regions to label in step 0"),
+]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tiny_scene_dir, tmp_path_factory, capsys_module=None):
+    out = tmp_path_factory.mktemp("finished") / "run"
+    args = ["run", "--model", "hash_grid", "--preset", "tiny", "--strategy", "random", "--data", "replica", "--data-path",
+            tiny_scene_dir, "--superpixels", "20", "--rounds", "2", "--output", out, "--no-progress", "--model-config.steps", "5"]
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in args])
+    assert e.value.code == 0
+    return out
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input_is_one_sentence_exit_2_and_nothing_written(case, tiny_scene_dir, finished_run, tmp_path, capsys):
+    ctx = Ctx(tmp_path, tiny_scene_dir, finished_run)
+    args, watched = case.make(ctx)
+    before = snapshot(watched)
+    run_before = snapshot(finished_run)
+    code, err = cli(args, capsys)
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("semal-plugin: error:") and case.expect in lines[0], lines[0]
+    assert snapshot(watched) == before
+    assert snapshot(finished_run) == run_before
+
+
+def test_the_table_has_distinct_rows():
+    assert len({c.id for c in CASES}) == len(CASES)
