@@ -177,6 +177,7 @@ _CPU = dict(
     images_per_step=0,
     labelled_ray_fraction=0.25,
     chunk_samples=1 << 15,  # rendering chunks that stay in cache: ~1.5x faster on the CPU than 2^18
+    flush_denormal_grads=True,  # float32 denormal gradients to 0 (VolumetricConfig; README)
 )
 
 

@@ -11,8 +11,10 @@ one random image, 100k steps at 320x240 (a GPU run).
 `fast` and `tiny` are the CPU presets: a smaller network of the same encoding (no skip), one
 network with samples placed only in the first two occupied runs of a sensor-depth occupancy grid
 (`depth_guided`), an L1 depth loss, softplus density, rays from all training images with half of
-each batch drawn class-uniformly from labelled pixels, bf16 matmuls where the CPU has them. Each
-departure is a named VolumetricConfig option (semal_plugin.field.renderer).
+each batch drawn class-uniformly from labelled pixels, bf16 matmuls only where they are native
+(AMX; `mixed_precision="auto"`). Each departure is a named VolumetricConfig option
+(semal_plugin.field.renderer). Engineering options that do not change what is computed beyond
+float32 rounding: rendering chunks that stay in cache, denormal gradients flushed to zero.
 """
 
 from __future__ import annotations
@@ -38,10 +40,20 @@ class SemanticNeRFConfig(VolumetricConfig):
     semantic_width: int = 128  # semantic head: width -> semantic_width -> C
 
 
+def _frequency_matrix(n_freqs: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """[3, 3L] with 2^k at (j, 3k + j), zeros elsewhere: x @ it is [2^k x_j] in NeRF's order."""
+    freqs = 2.0 ** torch.arange(n_freqs, device=device, dtype=dtype)
+    return (torch.eye(3, device=device, dtype=dtype)[:, None, :] * freqs[None, :, None]).reshape(3, 3 * n_freqs)
+
+
 def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
-    """NeRF's embedding [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x), cos(2^(L-1) x)], [M, 3+6L]."""
-    freqs = 2.0 ** torch.arange(n_freqs, device=x.device, dtype=x.dtype)
-    xf = x[:, None, :] * freqs[None, :, None]  # [M, L, 3]
+    """NeRF's embedding [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x), cos(2^(L-1) x)], [M, 3+6L].
+
+    The products 2^k x_j come from one [M, 3] x [3, 3L] matmul with powers of two and zeros: each
+    entry is one exact product plus exact zeros, the same bits as the broadcast product x * 2^k
+    (finite x), without that product's 3-wide inner loop. Never under autocast: bf16 would round x."""
+    with torch.autocast(x.device.type, enabled=False):
+        xf = (x @ _frequency_matrix(n_freqs, x.device, x.dtype)).view(-1, n_freqs, 3)  # [M, L, 3]
     sc = torch.stack([torch.sin(xf), torch.cos(xf)], 2)  # [M, L, 2, 3]: NeRF's sin, cos order per band
     return torch.cat([x, sc.flatten(1)], -1)
 
@@ -86,7 +98,7 @@ class SemanticNeRFNet(nn.Module):
         # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
         per_ray = F.linear(positional_encoding(viewdirs, self.cfg.dir_freqs), wd, self.views_linear.bias)
-        hv = F.relu((F.linear(feature, wf).reshape(r, s, -1) + per_ray[:, None, :]), inplace=True)
+        hv = F.relu(F.linear(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
         rgb = torch.sigmoid(self.rgb_linear(hv))
         return sigma, rgb, logits
 
@@ -120,7 +132,14 @@ _CPU = dict(
     class_balanced=True,
     lr=1e-2,
     skips=(),
-    mixed_precision="auto",  # bf16 matmuls: 4-6x the fp32 rate with AMX; same mIoU on the room
+    mixed_precision="auto",  # bf16 matmuls where native (AMX): 4-6x the fp32 rate; same mIoU on the room
+    # Rendering chunks of 2^15 samples keep a layer's activations in cache: 1.25x (2 threads) to
+    # 1.5x (1 thread) the fp32 rays/s of 2^18 on the 2-core CPU, 1.4x in bf16 (`bench render
+    # --model-config.chunk-samples 262144` against the default; README, "Measured on a 2-core CPU").
+    chunk_samples=1 << 15,
+    # Denormal gradients to 0 (cross-entropy underflow on confident logits): 5-9% of the fp32
+    # training rate once the field has trained a few hundred steps (VolumetricConfig; README).
+    flush_denormal_grads=True,
 )
 
 
@@ -136,8 +155,10 @@ class SemanticNeRF(VolumetricField):
             lr_decay_steps=200, image_width=80,
         ),
         # The product's default job: ~30 training frames at 160x120, well under a minute a round.
+        # 6 samples a ray (8 before: the same round-0 mIoU over seeds 0-2, 0.556 against
+        # 0.554, at 3/4 of the network evaluations; README, "How the CPU presets depart").
         "fast": SemanticNeRFConfig(
-            **_CPU, steps=1500, n_coarse=8, depth=4, width=64, rgb_width=32, semantic_width=32,
+            **_CPU, steps=1500, n_coarse=6, depth=4, width=64, rgb_width=32, semantic_width=32,
             lr_decay_steps=1500, image_width=160,
         ),
         "paper": SemanticNeRFConfig(),

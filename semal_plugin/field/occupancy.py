@@ -22,6 +22,8 @@ class OccupancyGrid:
     """
 
     MAX_SKIP = 16
+    # Grids with fewer voxels than this index them in float32 arithmetic, exactly (bands).
+    FLOAT_INDEX_MAX = 1 << 24
 
     def __init__(self, occupied: torch.Tensor, lo: torch.Tensor, voxel: float):
         self.occupied = occupied  # [X, Y, Z] bool
@@ -130,39 +132,50 @@ class OccupancyGrid:
         t_in = torch.minimum(ta, tb).amax(-1).clamp(min=near)
         t_out = torch.maximum(ta, tb).amin(-1).clamp(max=far)
         dt = step / b.norm(dim=-1)  # t-increment of one probe
-        strides = torch.tensor([dims[1] * dims[2], dims[2], 1], device=a.device)
-        hi_idx = torch.tensor(dims, device=a.device) - 1
+        exact_float = a.dtype == torch.float32 and self.distance.numel() < self.FLOAT_INDEX_MAX
+        index_dtype = a.dtype if exact_float else torch.long
+        strides = torch.tensor([dims[1] * dims[2], dims[2], 1], device=a.device, dtype=index_dtype)
+        hi_idx = torch.tensor(dims, device=a.device, dtype=index_dtype) - 1
+        zero = torch.zeros_like(hi_idx)
 
         def cells(aa, bb, t):  # flat voxel index of the points a + t b (voxel units)
-            p = torch.addcmul(aa, t[:, None], bb).long()
-            return (torch.minimum(p.clamp_(min=0), hi_idx) * strides).sum(-1)
+            p = torch.addcmul(aa, t[:, None], bb)
+            if exact_float:
+                # Clamped and truncated in float32, then one product with the strides: integers
+                # below 2^24 throughout, so exactly the index of the int64 path, in fewer kernels.
+                return (p.clamp_(min=zero, max=hi_idx).trunc_() @ strides).long()
+            return (torch.minimum(p.long().clamp_(min=0), hi_idx) * strides).sum(-1)
 
         t0 = torch.empty(len(a), runs, device=a.device, dtype=a.dtype)
         t1 = torch.empty_like(t0)
         hits = torch.zeros(len(a), device=a.device, dtype=torch.long)
         start = t_in.clone()
         ids = torch.nonzero(t_in < t_out).squeeze(1)
+        # Per ray, what the march reads: origin, direction (voxel units), t per voxel, t_out; one
+        # table so that compacting the marching rays is one gather (the march's cost is per-step
+        # kernel count, not arithmetic).
+        static = torch.cat([a, b, (dt / step)[:, None], t_out[:, None]], 1)
         for r in range(runs):
             # Skip empty space: advance by the distance to the nearest occupied voxel minus one
             # voxel. The rays still marching are kept compacted, so each pass costs what is left.
             t = start.clone()
             hit = torch.zeros_like(t_in, dtype=torch.bool)
-            A, B, T, V, TO = a[ids], b[ids], start[ids], dt[ids] / step, t_out[ids]  # V: t per voxel
+            S, T = static[ids], start[ids]
             while len(ids):
-                d = self.distance[cells(A, B, T)]
+                d = self.distance[cells(S[:, :3], S[:, 3:6], T)]
                 now = d == 0
                 hit_ids = ids[now]
                 hit[hit_ids] = True
                 t[hit_ids] = T[now]
-                T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * V
-                keep = torch.nonzero(~now & (T < TO)).squeeze(1)
-                ids, A, B, T, V, TO = ids[keep], A[keep], B[keep], T[keep], V[keep], TO[keep]
+                T = T + (d.to(a.dtype) - 1.0).clamp_(min=step) * S[:, 6]
+                keep = torch.nonzero(~now & (T < S[:, 7])).squeeze(1)
+                ids, S, T = ids[keep], S[keep], T[keep]
             # End of the run: the first empty probe after the entry, at most max_band probes on.
             rays = torch.nonzero(hit).squeeze(1)
             k = torch.arange(1, max_band + 1, device=a.device, dtype=a.dtype)
             tk = t[rays, None] + k * dt[rays, None]  # [H, K]
-            rep = rays.repeat_interleave(max_band)
-            occ = self.distance[cells(a[rep], b[rep], tk.flatten())].reshape(-1, max_band) == 0
+            ar, br = a[rays][:, None, :].expand(-1, max_band, -1), b[rays][:, None, :].expand(-1, max_band, -1)
+            occ = self.distance[cells(ar.reshape(-1, 3), br.reshape(-1, 3), tk.flatten())].reshape(-1, max_band) == 0
             occ &= tk < t_out[rays, None]
             n_run = torch.cumprod(occ.to(torch.uint8), -1).sum(-1)  # occupied probes after the entry
             end = torch.minimum(t[rays] + (n_run.to(a.dtype) + 1) * dt[rays], t_out[rays])

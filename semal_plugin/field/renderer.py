@@ -62,8 +62,15 @@ class VolumetricConfig(FieldConfig):
     # "Measured on a 2-core CPU"), the whole batch on a GPU.
     train_chunk_samples: int = 0
     compile: bool = False  # torch.compile the point network (silent fallback to eager)
-    # Point network under bfloat16 autocast: "auto" = where the hardware has fast bf16 matmuls
-    # (CPUs with AMX, CUDA GPUs with bf16), else float32. Compositing and losses stay float32.
+    # Gradients of the rendered and per-sample outputs below float32's normal range (2^-126) set
+    # to 0 while training. Softmax cross-entropy underflows into such denormals once logits are
+    # confident, and x86 kernels that touch them run many times slower (flush-to-zero is a
+    # per-thread CPU mode that torch's intra-op threads do not get); no gradient changes by more
+    # than 1.2e-38.
+    flush_denormal_grads: bool = False
+    # Point network under bfloat16 autocast: "auto" = only where bf16 is native and so faster than
+    # float32 (CPUs with AMX, CUDA GPUs with bf16 tensor cores: native_bf16), else float32.
+    # Compositing and losses stay float32.
     mixed_precision: Literal["off", "bf16", "auto"] = "off"
 
 
@@ -75,14 +82,51 @@ def activate_density(raw: torch.Tensor, kind: str) -> torch.Tensor:
     return torch.exp(raw.clamp(max=15.0))  # "exp": instant-NGP style, clamped against overflow
 
 
+def cpu_has_amx() -> bool:
+    """Whether this CPU has AMX bf16 tiles (Intel Sapphire Rapids and later), as torch's runtime
+    CPU probe (cpuinfo) reports them; older torch without that probe: its private AMX check."""
+    caps = getattr(torch.cpu, "get_capabilities", None)
+    if callable(caps):
+        c = caps()
+        return bool(c.get("amx_bf16", False) and c.get("amx_tile", False))
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    return bool(amx()) if callable(amx) else False
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` runs bfloat16 matmuls natively, i.e. faster than float32: a CPU with AMX,
+    or a CUDA GPU with bf16 tensor cores (compute capability 8.0+, not the emulated path). Without
+    AMX a CPU's bf16 matmuls are converted or emulated and run below its fp32 rate (AVX-512 without
+    AMX: ~1/4 of it; README, "Measured on a 2-core CPU"), so nothing else counts as native."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        try:
+            return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+        except TypeError:  # older torch: no emulation switch
+            return torch.cuda.get_device_capability(device) >= (8, 0)
+    return device.type == "cpu" and cpu_has_amx()
+
+
+def choose_bf16(mode: str, native: bool) -> bool:
+    """The precision decision: "bf16" always, "off" never, "auto" exactly where bf16 is native."""
+    if mode not in ("off", "bf16", "auto"):
+        raise ValueError(f"mixed_precision must be 'off', 'bf16' or 'auto', got {mode!r}")
+    return mode == "bf16" or (mode == "auto" and native)
+
+
 def use_bf16(mode: str, device: torch.device) -> bool:
     """Whether `mixed_precision=mode` runs the point network in bfloat16 on `device`."""
-    if mode != "auto":
-        return mode == "bf16"
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private in torch 2.x; absent = no
-    return device.type == "cpu" and callable(amx) and bool(amx())
+    return choose_bf16(mode, native_bf16(device) if mode == "auto" else False)
+
+
+_FLT_MIN = float(torch.finfo(torch.float32).tiny)
+
+
+def flush_denormals(grad: torch.Tensor) -> torch.Tensor:
+    """grad with its float32 denormals (0 < |g| < 2^-126) set to 0 (a gradient hook)."""
+    if grad.dtype != torch.float32:
+        return grad
+    return torch.where(grad.abs() < _FLT_MIN, torch.zeros((), dtype=grad.dtype, device=grad.device), grad)
 
 
 def linear_flops(module: nn.Module) -> int:
@@ -123,6 +167,9 @@ def scene_bounds(scene: Scene, frames: np.ndarray, points: np.ndarray | None) ->
     return np.stack([pts.min(0), pts.max(0)]).astype(np.float32)
 
 
+BAND_BLOCK = 1 << 16  # rays per occupancy-grid march when rendering (render_rays)
+
+
 class VolumetricRenderer(FieldModel):
     """Renders rays through `coarse` (and `fine`) point networks; see the module docstring."""
 
@@ -158,6 +205,11 @@ class VolumetricRenderer(FieldModel):
     @property
     def device(self) -> torch.device:
         return self._device
+
+    @property
+    def precision(self) -> str:
+        """What the point networks compute in: "bf16" (autocast) or "fp32" (config.mixed_precision)."""
+        return "bf16" if self._bf16 else "fp32"
 
     @property
     def networks(self) -> dict[str, nn.Module]:
@@ -204,11 +256,23 @@ class VolumetricRenderer(FieldModel):
                     raise
                 self._compiled[id(net)] = net  # compiled graph failed at run time: fall back silently
                 raw, rgb, logits = net(pts, viewdirs)
-        raw, rgb, logits = raw.float(), rgb.float(), logits.float()
+        # Density contiguous: networks often return a column of a wider output (a strided view),
+        # which every per-sample kernel below would otherwise read element by element.
+        raw, rgb, logits = raw.float().contiguous(), rgb.float(), logits.float()
         if train and self.config.sigma_noise_std > 0:
             raw = raw + torch.randn(raw.shape, generator=self._gen, device=raw.device) * self.config.sigma_noise_std
+        flush = train and self.config.flush_denormal_grads and torch.is_grad_enabled()
+        if flush:
+            for v in (raw, rgb, logits):
+                if v.requires_grad:
+                    v.register_hook(flush_denormals)
         w = alpha_weights(activate_density(raw, self.config.density_activation), t, norms)
-        return {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
+        out = {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
+        if flush:
+            for k in ("rgb", "logits"):
+                if out[k].requires_grad:
+                    out[k].register_hook(flush_denormals)
+        return out
 
     def passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool, band=None) -> list[dict]:
         """Coarse pass and, with a fine network, the fine pass over coarse + importance samples (NeRF).
@@ -235,13 +299,19 @@ class VolumetricRenderer(FieldModel):
     def render_rays(self, origins: torch.Tensor, directions: torch.Tensor) -> RenderOutput:
         parts: dict[str, list[torch.Tensor]] = {"rgb": [], "logits": [], "depth": []}
         chunk = max(1, self.config.chunk_samples // self.samples_per_ray)
+        # The grid's bands are found for up to BAND_BLOCK rays at a time, then sliced per network
+        # chunk: the march costs per step, not per ray, so small calls would pay it many times.
+        block = max(chunk, BAND_BLOCK) if self.grid is not None else chunk
         with torch.inference_mode():
-            for i in range(0, len(origins), chunk):
-                o = origins[i : i + chunk].to(self._device, torch.float32)
-                d = directions[i : i + chunk].to(self._device, torch.float32)
-                last = self.passes(o, d, train=False)[-1]
-                for k in parts:
-                    parts[k].append(last[k])
+            for j in range(0, len(origins), block):
+                ob = origins[j : j + block].to(self._device, torch.float32)
+                db = directions[j : j + block].to(self._device, torch.float32)
+                band = self.grid.bands(ob, db, self.near, self.far, self.config.grid_runs)[:2] if self.grid is not None else None
+                for i in range(0, len(ob), chunk):
+                    cut = None if band is None else (band[0][i : i + chunk], band[1][i : i + chunk])
+                    last = self.passes(ob[i : i + chunk], db[i : i + chunk], train=False, band=cut)[-1]
+                    for k in parts:
+                        parts[k].append(last[k])
         if not parts["depth"]:
             z = torch.zeros(0, device=self._device)
             return RenderOutput(logits=z.reshape(0, self.num_classes), depth=z, rgb=z.reshape(0, 3))

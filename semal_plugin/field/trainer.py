@@ -25,6 +25,11 @@ if TYPE_CHECKING:
     from .volumetric import VolumetricField
 
 
+# The per-pixel ray table of depth-guided training (TrainingData) is built up to this size; larger
+# scenes keep only the grid bands per pixel and compute each step's rays.
+TABLE_MAX_BYTES = 1 << 30
+
+
 class Batch:
     """One step's rays and targets (all tensors on the field's device)."""
 
@@ -60,17 +65,42 @@ class TrainingData:
         self.class_counts = counts[counts > 0]
         starts = torch.cumsum(counts, 0) - counts
         self.class_starts = starts[counts > 0]
-        # Depth-guided sampling: the grid band of every training pixel, found once per fit.
+        # Depth-guided sampling: the grid band of every training pixel, found once per fit. The
+        # pixel's ray, colour and sensor depth go into the same per-pixel table, so that a step
+        # draws its rays with one gather instead of recomputing them (tens of small kernels a step).
         self.band = None
-        if grid is not None:
+        self.table = None
+        if grid is not None and n * h * w * (10 + 2 * runs) * 4 > TABLE_MAX_BYTES:
+            self._bands_only(scene, grid, runs)
+        elif grid is not None:
             all_px = torch.arange(n * h * w, device=device)
-            t0, t1 = [], []
+            rows = []
             for i in range(0, len(all_px), 1 << 16):
-                o, d = self.rays(all_px[i : i + (1 << 16)])
+                px = all_px[i : i + (1 << 16)]
+                o, d = self.rays(px)
                 a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
-                t0.append(a)
-                t1.append(b)
-            self.band = torch.cat(t0), torch.cat(t1)
+                rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
+            self.table = torch.cat(rows)
+            self.runs = runs
+            self.band = self.table[:, 6 : 6 + runs], self.table[:, 6 + runs : 6 + 2 * runs]
+
+    def _bands_only(self, scene: Scene, grid: OccupancyGrid, runs: int) -> None:
+        """The grid band alone (scenes whose full table would pass TABLE_MAX_BYTES)."""
+        all_px = torch.arange(self.n * self.h * self.w, device=self.labels.device)
+        t0, t1 = [], []
+        for i in range(0, len(all_px), 1 << 16):
+            o, d = self.rays(all_px[i : i + (1 << 16)])
+            a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
+            t0.append(a)
+            t1.append(b)
+        self.band = torch.cat(t0), torch.cat(t1)
+
+    def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
+        """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
+        out = [self.images[flat].to(torch.float32) / 255.0]
+        if self.depths is not None:
+            out.append(self.depths[flat][:, None])
+        return out
 
     def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World rays through flat pixel indices (frame * H * W + v * W + u)."""
@@ -99,6 +129,14 @@ class TrainingData:
             else:
                 pos = torch.randint(len(self.labelled), (n_lab,), generator=gen, device=dev)
             flat = torch.cat([flat, self.labelled[pos]])
+        if self.table is not None:
+            row = self.table.index_select(0, flat)  # one gather: ray, band, colour, depth
+            k = self.runs
+            o, d, t0, t1, rgb, depth = (
+                p.contiguous() for p in row.split([3, 3, k, k, 3, 1 if self.depths is not None else 0], 1)
+            )
+            depth = depth[:, 0] if self.depths is not None else None
+            return Batch(o, d, rgb, self.labels[flat], depth, (t0, t1))
         o, d = self.rays(flat)
         depth = self.depths[flat] if self.depths is not None else None
         band = (self.band[0][flat], self.band[1][flat]) if self.band is not None else None

@@ -71,9 +71,13 @@ def score(
 def run(config) -> dict:
     """The whole loop of a RunConfig, as `semal-plugin run` does it, in a fresh directory (a
     temporary one unless config.output names one)."""
+    from ..field import resolve_device
+    from ..field.renderer import use_bf16
     from ..loop.controller import run as run_loop
     from ..loop.rundir import RunDir
+    from .machine import machine_info
 
+    device = resolve_device(config.device)
     with tempfile.TemporaryDirectory() as tmp:
         out = config.output or Path(tmp) / "run"
         t0 = time.perf_counter()
@@ -82,6 +86,8 @@ def run(config) -> dict:
         rounds = RunDir(out).read_metrics()["rounds"]
     return {
         "model": config.model,
+        **machine_info(device),
+        "precision": "bf16" if use_bf16(getattr(config.model_config, "mixed_precision", "off"), device) else "fp32",
         "strategy": config.strategy,
         "preset": config.preset,
         "rounds": len(rounds),

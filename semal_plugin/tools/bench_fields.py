@@ -8,6 +8,10 @@ The FLOP rate counts the point networks' linear layers (2*in*out per layer and s
 training = 3x forward, since backward is ~2x forward) and compares it with a large fp32 matmul
 timed in the same run, so the efficiency reads against what this machine can do; and with the
 network's own layer shapes as plain GEMMs (`layer_gemm_gflops`), the most its MLP could reach.
+Where the field computes in bf16, a bf16 matmul is timed too (`bf16_matmul_gflops`).
+
+Every result carries what its figures depend on (tools.machine) and the precision the field
+computed in.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import torch
 from ..field import FieldConfig, get_adapter, resolve_device
 from ..geometry.rays import frame_rays
 from ..scene import Scene
+from .machine import machine_info
 
 
 def _sync(device: torch.device) -> None:
@@ -42,11 +47,12 @@ def default_scene(config: FieldConfig) -> Scene:
     return working_scene(RunConfig(model_config=config))
 
 
-def matmul_gflops(device: torch.device, n: int = 4096, repeats: int = 5) -> float:
-    """fp32 rate of an n x n @ n x n matmul on this device (the FLOP-efficiency yardstick)."""
+def matmul_gflops(device: torch.device, n: int = 4096, repeats: int = 5, dtype: torch.dtype = torch.float32) -> float:
+    """Rate of an n x n @ n x n matmul on this device (the FLOP-efficiency yardstick; fp32 unless
+    dtype says otherwise)."""
     g = torch.Generator(device=device).manual_seed(0)
-    a = torch.randn(n, n, device=device, generator=g)
-    b = torch.randn(n, n, device=device, generator=g)
+    a = torch.randn(n, n, device=device, generator=g).to(dtype)
+    b = torch.randn(n, n, device=device, generator=g).to(dtype)
     a @ b
     _sync(device)
     t = time.perf_counter()
@@ -114,7 +120,8 @@ def bench_train(
     out = {
         "model": model,
         "device": str(dev),
-        "threads": torch.get_num_threads(),
+        **machine_info(dev),
+        "precision": getattr(field, "precision", "fp32"),
         "image_size": list(scene.image_size),
         "steps": steps,
         "seconds": stats.seconds,
@@ -130,9 +137,13 @@ def bench_train(
         if use_matmul:
             out["matmul_gflops"] = 0.5 * (before + matmul_gflops(dev))
             out["flop_efficiency"] = out["gflops"] / out["matmul_gflops"]
-            rows = field.train_chunk_samples or field.config.rays_per_step * int(field.samples_per_ray)
+            rows = field.config.rays_per_step * int(field.samples_per_ray)  # a step's samples,
+            rows = min(rows, field.train_chunk_samples or rows)  # in chunks of at most this many
             out["layer_gemm_gflops"] = layer_gemm_gflops(field.networks["coarse"], rows, dev)
             out["layer_gemm_efficiency"] = out["gflops"] / out["layer_gemm_gflops"]
+            if out["precision"] == "bf16":  # the rate of the precision the network ran in
+                out["bf16_matmul_gflops"] = matmul_gflops(dev, dtype=torch.bfloat16)
+                out["bf16_flop_efficiency"] = out["gflops"] / out["bf16_matmul_gflops"]
     out.update(_memory(dev))
     return out
 
@@ -169,7 +180,8 @@ def bench_render(
     out = {
         "model": model,
         "device": str(dev),
-        "threads": torch.get_num_threads(),
+        **machine_info(dev),
+        "precision": getattr(field, "precision", "fp32"),
         "image_size": list(scene.image_size),
         "rays": rays,
         "seconds": seconds,

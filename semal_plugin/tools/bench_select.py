@@ -8,6 +8,7 @@ plausible sparse overlap: every region overlaps 8 regions of frames up to two aw
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -15,6 +16,7 @@ import scipy.sparse as sp
 
 from ..loop.stats import PoolStats, ViewStats
 from ..strategies.base import get_strategy
+from .machine import cpu_model
 
 REGIONS_PER_FRAME = 300
 
@@ -46,7 +48,8 @@ def synthetic_pool(regions: int, feature_dim: int = 25, seed: int = 0, views: bo
 
 
 def bench_select(strategy: str, regions: int, k: int, feature_dim: int = 25, seed: int = 0, repeats: int = 3) -> dict:
-    """Best-of-`repeats` wall time of get_strategy(strategy).select on the synthetic pool."""
+    """Best-of-`repeats` wall time of get_strategy(strategy).select on the synthetic pool, with
+    what the time depends on (the CPU, numpy; the greedy kernels compute in float32)."""
     s = get_strategy(strategy)
     pool = synthetic_pool(regions, feature_dim, seed, views="views" in s.needs)
     best = np.inf
@@ -57,7 +60,10 @@ def bench_select(strategy: str, regions: int, k: int, feature_dim: int = 25, see
         best = min(best, time.perf_counter() - t0)
     if len(picks) != min(k, int((~pool.labelled).sum())):
         raise RuntimeError(f"strategy '{strategy}' returned {len(picks)} picks for k={k}")
-    return {"strategy": strategy, "regions": regions, "k": k, "seconds": best, "feature_dim": feature_dim}
+    return {
+        "strategy": strategy, "regions": regions, "k": k, "seconds": best, "feature_dim": feature_dim,
+        "cpu": cpu_model(), "cpus": os.cpu_count(), "precision": "fp32", "numpy": np.__version__,
+    }
 
 
 def bench_select_scaling(

@@ -395,7 +395,7 @@ def test_bench_select_on_small_pools():
     from semal_plugin.tools.bench_select import bench_select, bench_select_scaling, synthetic_pool
 
     r = bench_select("maxmin", 3000, 150, repeats=1)
-    assert set(r) == {"strategy", "regions", "k", "seconds", "feature_dim"}
+    assert {"strategy", "regions", "k", "seconds", "feature_dim", "cpu", "precision"} <= set(r)
     assert r["regions"] == 3000 and r["k"] == 150 and r["seconds"] > 0 and r["feature_dim"] == 25
     assert bench_select("viewal", 900, 30, repeats=1)["k"] == 30
     rows = bench_select_scaling("coreset", 0.05, sizes=(600, 1200), repeats=1)
