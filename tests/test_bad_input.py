@@ -235,6 +235,7 @@ CASES = [
     Case("initial-fraction-all", _run("--initial-fraction", "1"), "--rounds 2 is more than this budget allows"),
     Case("seed-negative", _run("--seed", "-1"), "--seed must be a non-negative integer"),
     Case("scene-seed-negative", _run("--scene-seed", "-1"), "--scene-seed must be a non-negative integer"),
+    Case("scene-void-not-synthetic", _run("--scene-void"), "--scene-void applies to the built-in room"),
     Case("rounds-0", _run("--rounds", "0"), "--rounds must be at least 1"),
     Case("pixels-per-region-0", _run("--pixels-per-region", "0"), "--pixels-per-region must be positive"),
     Case("image-width-negative", _run("--model-config.image-width", "-2"), "--model-config.image-width must be 0"),

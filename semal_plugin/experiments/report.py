@@ -6,6 +6,8 @@
   one line per strategy, one panel per granularity.
 - ``reduction.json`` / ``reduction.md``: the labelled fraction at which each strategy's mean curve
   reaches Random's mean mIoU at the final budget, by linear interpolation between rounds (Table 1).
+- ``reduction_spent.json`` / ``reduction_spent.md``: the same against the spent fraction (share of
+  all training pixels shown to the annotator, void included; README, "Void") when the runs record it.
 - ``ablation.md`` when the ablation variants ran (Table 3), ``granularity.md`` when both
   granularities ran (Table 2).
 
@@ -100,8 +102,14 @@ def _read_json(path: Path) -> dict:
         raise InputError(f"{path} is not valid JSON ({e})") from None
 
 
-def aggregate(results: list[RunResult], ddof: int = 0) -> dict[str, dict[str, Curve]]:
-    """granularity -> strategy -> Curve (mean and std over seeds, per round)."""
+AXES = {
+    "labelled_fraction": "Labelled fraction (of labellable pixels)",
+    "spent_fraction": "Spent fraction (of all training pixels shown to the annotator, void included)",
+}
+
+
+def aggregate(results: list[RunResult], ddof: int = 0, axis: str = "labelled_fraction") -> dict[str, dict[str, Curve]]:
+    """granularity -> strategy -> Curve (mean and std over seeds, per round); x = the rounds' `axis`."""
     groups: dict[tuple[str, str], dict[int, list[dict]]] = {}
     for r in results:
         runs = groups.setdefault((r.granularity, r.strategy), {})
@@ -112,7 +120,7 @@ def aggregate(results: list[RunResult], ddof: int = 0) -> dict[str, dict[str, Cu
     for (gran, strat), runs in groups.items():
         seeds = sorted(runs)
         n = min(len(runs[s]) for s in seeds)  # rounds every seed finished
-        frac = np.array([[m["labelled_fraction"] for m in runs[s][:n]] for s in seeds], dtype=np.float64)
+        frac = np.array([[m[axis] for m in runs[s][:n]] for s in seeds], dtype=np.float64)
         miou = np.array([[m["miou"] for m in runs[s][:n]] for s in seeds], dtype=np.float64)
         rounds = np.array([m["round"] for m in runs[seeds[0]][:n]], dtype=np.int64)
         out.setdefault(gran, {})[strat] = Curve(seeds, rounds, frac.mean(0), miou.mean(0), miou.std(0, ddof=ddof))
@@ -148,7 +156,7 @@ def fraction_to_reach(fractions: np.ndarray, miou: np.ndarray, target: float) ->
     return float(f0 + t * (f1 - f0))
 
 
-def reduction_block(curves: dict[str, Curve], granularity: str) -> dict:
+def reduction_block(curves: dict[str, Curve], granularity: str, unit: str = "labelled") -> dict:
     """The Table 1 numbers of one granularity: every strategy against Random's final mean mIoU."""
     base = curves.get(BASELINE)
     target = float(base.miou[-1]) if base is not None else None
@@ -166,7 +174,7 @@ def reduction_block(curves: dict[str, Curve], granularity: str) -> dict:
                 best = int(np.argmax(c.miou))
                 note = (
                     f"{display(name)} never reaches {display(BASELINE)}'s final mIoU {_pct(target)} "
-                    f"(its best is {_pct(c.miou[best])} at {_pct(c.fractions[best])} labelled)"
+                    f"(its best is {_pct(c.miou[best])} at {_pct(c.fractions[best])} {unit})"
                 )
         strategies[name] = {
             "fraction_to_match_random": x,
@@ -204,6 +212,11 @@ def write_report(results: list[RunResult], out_dir: Path, ddof: int = 0) -> dict
     atomic_write_bytes(out_dir / "curves.png", _curves_png(curves))
     atomic_write_json(out_dir / "reduction.json", reduction)
     atomic_write_bytes(out_dir / "reduction.md", _reduction_md(reduction).encode())
+    if all("spent_fraction" in m for r in results for m in r.metrics["rounds"]):
+        spent = {g: reduction_block(c, g, "spent") for g, c in aggregate(results, ddof, "spent_fraction").items()}
+        spent = {**spent[primary], "scene": reduction["scene"], "by_granularity": spent, "axis": "spent_fraction"}
+        atomic_write_json(out_dir / "reduction_spent.json", spent)
+        atomic_write_bytes(out_dir / "reduction_spent.md", _reduction_md(spent).encode())
     if any(s in curves[primary] for s in ABLATION_ONLY):
         atomic_write_bytes(out_dir / "ablation.md", _ablation_md(curves[primary], primary).encode())
     if {"image", "superpixel"} <= set(curves):
@@ -252,7 +265,7 @@ def _reduction_md(reduction: dict) -> str:
     scene = f" on {reduction['scene']}" if reduction.get("scene") else ""
     lines = [f"# Annotation needed to match {display(BASELINE)}{scene} (paper Table 1)", ""]
     lines.append(
-        "Labelled fraction (of labellable pixels) at which a strategy's mean mIoU curve over seeds "
+        f"{AXES[reduction.get('axis', 'labelled_fraction')]} at which a strategy's mean mIoU curve over seeds "
         f"first reaches {display(BASELINE)}'s mean mIoU at the final budget, by linear interpolation "
         "between rounds."
     )
@@ -261,7 +274,7 @@ def _reduction_md(reduction: dict) -> str:
         if block["random_final_miou"] is not None:
             lines += [
                 f"Target: {display(BASELINE)} reaches {_pct(block['random_final_miou'])} mIoU at "
-                f"{_pct(block['random_final_fraction'])} labelled.",
+                f"{_pct(block['random_final_fraction'])} {'spent' if reduction.get('axis') == 'spent_fraction' else 'labelled'}.",
                 "",
             ]
         lines += ["| Method | Labels to match Random | Reduction | Seeds |", "|---|---:|---:|---:|"]

@@ -39,6 +39,8 @@ class RunConfig:
     """scene directory; for synthetic, default: the cached built-in room of --scene-seed"""
     scene_seed: int = 0
     """which built-in synthetic room (only for --data synthetic without --data-path)"""
+    scene_void: bool = False
+    """the built-in room as a real capture looks: unannotated surfaces and sensor-depth holes are void (README, "Void")"""
     granularity: Granularity = "superpixel"
     seed: int = 0
     """seeds the round-0 pool, training and pixel sampling"""
@@ -61,6 +63,8 @@ class RunConfig:
     """class names {"id": "name"} (JSON) for --data replica or nerfstudio; a scene without labels (--oracle person) takes its classes from here"""
     allow_partial: bool = False
     """with --oracle person and --resume: go on although regions of the step are not labelled (spent budget, no labels)"""
+    void_aware: bool = False
+    """discount each region's entropy by its expected void share, estimated from the void that the nearest labelled regions in 3D turned out to hold (ours; off = the paper's; README, "Void")"""
 
     def resolved(self) -> "RunConfig":
         """The output folder and the model config filled in, and the config checked."""
@@ -90,6 +94,8 @@ class RunConfig:
                 raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {getattr(self, name)}")
         if self.output == Path("."):
             raise InputError("--output must name a run directory, not the current directory")
+        if self.scene_void and self.data != "synthetic":
+            raise InputError(f"--scene-void applies to the built-in room (--data synthetic), not {self.data}")
         if self.classes is not None and self.data not in ("replica", "nerfstudio"):
             raise InputError(f"--classes applies to --data replica or nerfstudio, not {self.data}")
         if self.classes is not None and not Path(self.classes).is_file():
@@ -121,6 +127,8 @@ def working_scene(config: RunConfig):
     from ..scene import load_scene
 
     options = {} if config.classes is None else {"classes_file": Path(config.classes)}
+    if config.scene_void:
+        options["void"] = True
     if config.oracle == "person" and config.data in ("replica", "nerfstudio"):
         options["labels_optional"] = True  # a person labels the scene: it may have no labels yet
     scene = load_scene(config.data, config.data_path, seed=config.scene_seed, **options)

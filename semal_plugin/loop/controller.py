@@ -26,11 +26,12 @@ from ..scene import Scene, cache_root
 from ..strategies.base import get_strategy
 from .config import RunConfig, working_scene
 from .metrics import evaluate
-from .oracle import GroundTruthOracle, PersonOracle
+from .oracle import GroundTruthOracle, PersonOracle, spent_fraction
 from .pool import LabelledPool
 from .regions import Regions, SeedsParams, cached_regions
 from .rundir import RunDir
 from .scoring import score_pool
+from .void import void_estimate
 
 
 def budget(fraction: float, num_regions: int) -> int:
@@ -167,7 +168,12 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
         if rd.selected_path(k).exists():
             return rd.load_ids(rd.selected_path(k))
         t0 = time.perf_counter()
-        stats = score_pool(field, scene, regions, pool.labelled, strategy.needs, config.pixels_per_region, seed=config.seed + k)
+        void_aware = config.void_aware and "entropy" in strategy.needs
+        needs = strategy.needs | ({"centroids"} if void_aware else set())
+        stats = score_pool(field, scene, regions, pool.labelled, needs, config.pixels_per_region, seed=config.seed + k)
+        if void_aware:  # expected entropy of the pixels that will get a label (loop.void)
+            known = (oracle or PersonOracle(store.read_all(), regions)).void_share(pool)
+            stats.entropy = stats.entropy * (1.0 - void_estimate(stats.centroids, pool.labelled, known))
         row["score_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         chosen = strategy.select(stats, k_batch, np.random.default_rng([config.seed, k]))
@@ -194,7 +200,12 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
                 )
                 return rd.path
             oracle = PersonOracle(store.read_all(), regions)
-        row = {"round": k, "labelled_regions": int(pool.labelled.sum()), "labelled_fraction": oracle.labelled_fraction(pool)}
+        row = {
+            "round": k,
+            "labelled_regions": int(pool.labelled.sum()),
+            "labelled_fraction": oracle.labelled_fraction(pool),
+            "spent_fraction": spent_fraction(regions, pool),
+        }
         torch.manual_seed(config.seed)
         if field is None or config.retrain == "scratch":
             if config.retrain == "warm" and k > 0 and rd.checkpoint(k - 1).exists():

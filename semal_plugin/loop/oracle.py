@@ -1,5 +1,7 @@
 """The annotators of the loop (paper Alg. 1's oracle). Both give per-frame training label maps for
-the regions of the labelled pool and the share of pixels they labelled:
+the regions of the labelled pool, the share of pixels they labelled, the share of pixels that were
+shown to them (`spent_fraction`: void included, what a person spends) and the void share of every
+labelled region (what `--void-aware` learns from; README, "Void"):
 
 - GroundTruthOracle, the simulated annotator: reveals ground-truth labels of the pooled regions;
 - PersonOracle: what a person gave the pooled regions with `semal-plugin label` (or `label import`),
@@ -14,6 +16,20 @@ from .pool import UNLABELLED, LabelledPool
 from .regions import Regions
 
 NOT_LABELLED = -2  # a person's label map: not labelled yet; -1 = void / skip; 0..C-1 = class
+
+
+def spent_fraction(regions: Regions, pool: LabelledPool) -> float:
+    """Share of all training pixels inside pooled regions: what the annotator was shown, void
+    pixels included (each pooled region is opened and looked at whole)."""
+    return float(regions.sizes[pool.labelled].sum() / max(regions.maps.size, 1))
+
+
+def _void_share(regions: Regions, pool: LabelledPool, classed_pixels: np.ndarray) -> np.ndarray:
+    """[R] share of each pooled region's pixels that got no class; NaN for regions not pooled."""
+    out = np.full(regions.num_regions, np.nan)
+    ids = np.flatnonzero(pool.labelled)
+    out[ids] = 1.0 - classed_pixels[ids] / np.maximum(regions.sizes[ids], 1)
+    return out
 
 
 class GroundTruthOracle:
@@ -33,6 +49,9 @@ class GroundTruthOracle:
 
     def labelled_fraction(self, pool: LabelledPool) -> float:
         return float(self.valid_pixels[pool.labelled].sum() / max(self.total_valid, 1))
+
+    def void_share(self, pool: LabelledPool) -> np.ndarray:
+        return _void_share(self.regions, pool, self.valid_pixels)
 
 
 class PersonOracle:
@@ -58,3 +77,7 @@ class PersonOracle:
         """Share of all training pixels that the person gave a class (void / skip pixels are spent
         budget but not labelled; without ground truth, void pixels are not known in advance)."""
         return float(self._classed(pool).sum() / max(self.labels.size, 1))
+
+    def void_share(self, pool: LabelledPool) -> np.ndarray:
+        classed = np.bincount(self.regions.maps[self.labels >= 0], minlength=self.regions.num_regions)
+        return _void_share(self.regions, pool, classed)

@@ -168,3 +168,23 @@ def test_rich_table_renders(tmp_path):
     text = console.export_text()
     assert "Entropy" in text and "10.00%" in text and "never" in text and "image" in text
     assert table.row_count == 5
+
+
+def test_spent_axis_report_when_runs_record_it(tmp_path):
+    # Entropy buys void: it is shown twice the pixels it gets labelled, Random only 10% more.
+    results = basic_results()
+    for r in results:
+        for m in r.metrics["rounds"]:
+            m["spent_fraction"] = m["labelled_fraction"] * (2.0 if r.strategy == "entropy" else 1.1)
+    write_report(results, tmp_path)
+    spent = json.loads((tmp_path / "reduction_spent.json").read_text())
+    assert spent["axis"] == "spent_fraction" and spent["random_final_fraction"] == pytest.approx(0.22)
+    # Entropy reaches Random's final mIoU at round 1: 10% labelled, 20% spent.
+    assert spent["strategies"]["entropy"]["fraction_to_match_random"] == pytest.approx(0.20)
+    assert spent["strategies"]["entropy"]["reduction"] == pytest.approx(1.1)
+    assert json.loads((tmp_path / "reduction.json").read_text())["strategies"]["entropy"]["reduction"] == pytest.approx(2.0)
+    md = (tmp_path / "reduction_spent.md").read_text()
+    assert md.startswith("# Annotation needed") and "Spent fraction" in md and "22.00% spent" in md
+    # Runs without the spent figure (older runs) get no spent report.
+    write_report(basic_results(), tmp_path / "old")
+    assert not (tmp_path / "old" / "reduction_spent.json").exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import open3d as o3d
 import pytest
@@ -107,3 +108,28 @@ def test_load_scene_generates_into_a_new_path(tmp_path: Path) -> None:
     scene = load_scene("synthetic", tmp_path / "mine", seed=3, width=16, height=12, num_frames=8)
     assert (tmp_path / "mine" / "Sequence_1" / "rgb" / "rgb_7.png").is_file()
     assert scene.image_size == (16, 12) and scene.frame_names == ["rgb_0", "rgb_2", "rgb_5", "rgb_7"]
+
+
+def test_void_room_unlabels_surfaces_and_cuts_depth_holes(scenes: dict[str, Path], tmp_path: Path) -> None:
+    from semal_plugin.scene.synthetic.files import HOLES, UNANNOTATED
+    from semal_plugin.scene.synthetic.room import RAW_ID
+
+    void = generate_synthetic(tmp_path / "void", seed=0, void=True, **SIZE)
+
+    def frames(folder: Path, sub: str, prefix: str) -> np.ndarray:
+        return np.stack([cv2.imread(str(folder / "Sequence_1" / sub / f"{prefix}_{i}.png"), cv2.IMREAD_UNCHANGED) for i in range(SIZE["num_frames"])])
+
+    for sub, prefix in (("rgb", "rgb"),):  # same colour; traj_w_c.txt the same cameras
+        assert np.array_equal(frames(scenes["a"], sub, prefix), frames(void, sub, prefix))
+    assert (scenes["a"] / "Sequence_1" / "traj_w_c.txt").read_bytes() == (void / "Sequence_1" / "traj_w_c.txt").read_bytes()
+    raw = {name: frames(f, "semantic_class", "semantic_class") for name, f in (("plain", scenes["a"]), ("void", void))}
+    depth = {name: frames(f, "depth", "depth") for name, f in (("plain", scenes["a"]), ("void", void))}
+    gone = np.isin(raw["plain"], [RAW_ID[n] for n in UNANNOTATED + HOLES])
+    assert gone.any() and (raw["void"][gone] == 0).all()  # every unannotated or hole pixel is void
+    assert np.array_equal(raw["void"][~gone], raw["plain"][~gone])  # and nothing else changed
+    holes = np.isin(raw["plain"], [RAW_ID[n] for n in HOLES])
+    assert holes.any() and (depth["void"][holes] == 0).all() and np.array_equal(depth["void"][~holes], depth["plain"][~holes])
+    plain, holed = load_replica(scenes["a"]), load_replica(void)
+    names = set(holed.class_names)
+    assert not names & set(UNANNOTATED + HOLES) and len(holed.class_names) < len(plain.class_names)
+    assert 0.1 < float((holed.labels < 0).mean()) < 0.4  # a real capture's share of void (Replica: ~22%)

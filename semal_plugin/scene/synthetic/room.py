@@ -35,7 +35,7 @@ CLASSES: dict[int, str] = {
     34: "pillow", 36: "picture", 38: "book", 41: "lamp", 43: "plant", 45: "vase", 47: "bottle",
     50: "cup", 52: "bowl", 55: "remote", 57: "phone", 59: "candle", 62: "clock",
 }  # fmt: skip
-_ID = {name: raw for raw, name in CLASSES.items()}
+RAW_ID = {name: raw for raw, name in CLASSES.items()}
 
 # One palette for every object, so colour alone never names the class.
 PALETTE = np.array([
@@ -127,11 +127,11 @@ class Builder:
     def add(self, name: str, parts: list[Mesh], texture: tuple | None = None) -> None:
         mesh = merge(parts)
         self.meshes.append(mesh)
-        self.raw.append(_ID[name])
+        self.raw.append(RAW_ID[name])
         self.tex.append(texture if texture is not None else self.texture(float(np.ptp(mesh[0], axis=0).max())))
 
     def has(self, name: str) -> bool:
-        return _ID[name] in self.raw
+        return RAW_ID[name] in self.raw
 
 
 def build_room(seed: int = 0) -> Room:
