@@ -3,6 +3,7 @@
 # Idempotent: a second run installs nothing new. TORCH_SPEC overrides the torch requirement.
 #   --with-ray    the [ray] extra (compare --backend ray)
 #   --with-label  the [label] extra and Debian's chromium (the labelling page's browser test)
+#   --with-nerfstudio  the [nerfstudio] extra (the `nerfstudio` adapter and the `semal-data` dataparser)
 #   --for-tests   everything the test suite exercises: the extras above and the test tools
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,8 +12,9 @@ for arg in "$@"; do
   case "$arg" in
     --with-ray) EXTRAS="$EXTRAS,ray" ;;
     --with-label) EXTRAS="$EXTRAS,label" ;;
-    --for-tests) EXTRAS="$EXTRAS,ray,label" ;;
-    *) echo "scripts/setup.sh: unknown option $arg (use --with-ray, --with-label, --for-tests)" >&2; exit 2 ;;
+    --with-nerfstudio) EXTRAS="$EXTRAS,nerfstudio" ;;
+    --for-tests) EXTRAS="$EXTRAS,ray,label,nerfstudio" ;;
+    *) echo "scripts/setup.sh: unknown option $arg (use --with-ray, --with-label, --with-nerfstudio, --for-tests)" >&2; exit 2 ;;
   esac
 done
 
@@ -38,9 +40,28 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch first and pinned: on this CPU machine kind 2.13.0 is a local CPU wheel; an unpinned torch
 # would pull a multi-GB CUDA build from the registry. On a GPU machine the same pin gets CUDA.
-if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
-  .venv/bin/python -m pip install -q "${TORCH_SPEC:-torch==2.13.0}"
+# nerfstudio imports torchvision, and the registry's torchvision does not import beside the 2.13.0
+# CPU wheel: the [nerfstudio] extra takes a torch/torchvision pair that does (on x86_64 a CUDA build
+# that also runs on the CPU, ~5.5 GB; see the README's "Using semal-plugin with nerfstudio").
+TORCH_DEFAULT="torch==2.13.0"
+TORCH_CHECK="import torch"
+if [[ ",$EXTRAS," == *",nerfstudio,"* ]]; then
+  case "$(uname -m)" in
+    aarch64|arm64) TORCH_DEFAULT="torch==2.9.1 torchvision==0.24.1" ;;
+    *) TORCH_DEFAULT="torch==2.14.1 torchvision==0.29.1" ;;
+  esac
+  TORCH_CHECK="import torch, torchvision.ops; torchvision.ops.nms"
+fi
+if ! .venv/bin/python -c "$TORCH_CHECK" >/dev/null 2>&1; then
+  # shellcheck disable=SC2086  # TORCH_SPEC may name several requirements
+  .venv/bin/python -m pip install -q ${TORCH_SPEC:-$TORCH_DEFAULT}
 fi
 .venv/bin/python -m pip install -q -e ".[$EXTRAS]"
+# nerfstudio pins opencv-python-headless, which writes the same cv2/ as our
+# opencv-contrib-python-headless: put contrib's back (SEEDS superpixels live in cv2.ximgproc).
+if ! .venv/bin/python -c "import cv2; cv2.ximgproc.createSuperpixelSEEDS" >/dev/null 2>&1; then
+  .venv/bin/python -m pip install -q --force-reinstall --no-deps \
+    "opencv-contrib-python-headless==$(.venv/bin/python -c "import importlib.metadata as m; print(m.version('opencv-contrib-python-headless'))")"
+fi
 # What was installed, so that the tests of an installed extra fail instead of skipping.
 echo "$EXTRAS" | tr ',' '\n' > .venv/semal-plugin-extras
