@@ -1,0 +1,478 @@
+"""Adapter `nerfstudio`: nerfstudio's semantic model, semantic-nerfw, trained and scored in our loop.
+
+Needs the [nerfstudio] extra (README, "Using semal-plugin with nerfstudio"); nerfstudio is imported
+only when a field is made or loaded, so everything else works without it.
+
+A new field (`create`) is nerfstudio's `SemanticNerfWModel` built from its model config: a nerfacto
+hash-grid field with a semantic head, two proposal networks, scene contraction. `fit` runs
+nerfstudio's own forward, losses and training callbacks on rays of our scene: colour on every
+training pixel, nerfstudio's cross-entropy only on labelled ones (our -1 becomes its ignore index
+-100, and a batch without a labelled ray leaves the term out instead of giving NaN). `paper` is
+nerfstudio's semantic-nerfw as `ns-train semantic-nerfw` trains it (4096 rays, 30k steps, Adam 1e-2,
+eps 1e-15, no schedule: a GPU run); `fast` and `tiny` are smaller grids and fewer samples for the CPU,
+with half of each batch drawn from labelled pixels as our CPU presets do.
+
+A field trained elsewhere: `--model-config.nerfstudio-config outputs/.../config.yml` starts from an
+`ns-train` output of a semantic model (its classes must be the scene's); with
+`--model-config.steps 0` the loop scores that field as it is. The output is read like nerfstudio's
+`eval_setup` (its config, its dataparser on its data, its latest checkpoint), with the checkpoint
+unpickled under `weights_only` plus exactly the numpy types nerfstudio's optimiser state holds.
+
+Conventions (semal_plugin.nerfstudio_plugin): world points map into the model's frame with its
+dataparser transform and scale, p_ns = s (R p + t); nerfstudio's rays have unit directions, so the
+rendered depth (the expected depth, sum_i w_i t_i; semantic-nerfw's default is the median) is a
+distance in its frame, and our camera-z depth is that distance / (s |d|) for our direction d.
+
+LPIPS: nerfstudio's models build torchmetrics' LPIPS, whose AlexNet weights are downloaded at first
+use. It is an image metric of nerfstudio's evaluation, which this adapter never runs, so the model
+is built with that metric left out (`without_lpips`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from semal_plugin.atomic import atomic_write_bytes
+from semal_plugin.errors import InputError
+from semal_plugin.field import FieldConfig, FieldModel, RenderOutput, TrainStats
+from semal_plugin.field.checkpoint import config_from_dict
+from semal_plugin.geometry.rays import pixel_rays_torch
+from semal_plugin.scene import Scene
+
+FORMAT = "semal_plugin.nerfstudio/1"
+IGNORE = -100  # torch's CrossEntropyLoss ignore_index, which nerfstudio's semantic loss keeps
+
+
+@dataclass(frozen=True)
+class NerfstudioConfig(FieldConfig):
+    """semantic-nerfw's options that matter here (nerfstudio's names; nerfstudio's defaults)."""
+
+    nerfstudio_config: str = ""
+    """an ns-train output (config.yml) of a semantic model to start from; "" = a new field"""
+    steps: int = 30_000
+    rays_per_step: int = 4096
+    lr: float = 1e-2
+    """Adam (eps 1e-15) of the field and the proposal networks, constant as in semantic-nerfw"""
+    labelled_ray_fraction: float = 0.0
+    """share of every batch drawn from labelled pixels (the CPU presets: 0.5)"""
+    semantic_loss_weight: float = 1.0
+    num_levels: int = 16
+    max_res: int = 2048
+    log2_hashmap_size: int = 19
+    proposal_num_levels: int = 8
+    """the proposal networks' hash grids (semantic-nerfw's: HashMLPDensityField's defaults)"""
+    proposal_max_res: tuple[int, ...] = (1024, 1024)
+    """one per proposal network"""
+    proposal_log2_hashmap_size: int = 18
+    proposal_hidden_dim: int = 64
+    num_proposal_samples_per_ray: tuple[int, ...] = (256, 96)
+    num_nerf_samples_per_ray: int = 48
+    render_chunk_rays: int = 1 << 16
+    """rays per forward pass when rendering (semantic-nerfw's eval_num_rays_per_chunk)"""
+
+
+def require_nerfstudio() -> None:
+    try:
+        import nerfstudio  # noqa: F401
+    except ImportError:
+        raise InputError(
+            "model 'nerfstudio' needs nerfstudio, which is not installed: bash scripts/setup.sh --with-nerfstudio "
+            "(or pip install 'semal-plugin[nerfstudio]')"
+        ) from None
+
+
+class _LeftOut(nn.Module):
+    """Stands in for torchmetrics' LPIPS (module docstring): no weights, and it says so if used."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__()
+
+    def forward(self, *args, **kwargs):
+        raise RuntimeError("LPIPS was left out of this model by semal-plugin (its weights would be downloaded)")
+
+
+@contextlib.contextmanager
+def without_lpips():
+    """nerfstudio models built inside this block get `_LeftOut` instead of LPIPS (they import the
+    class from torchmetrics when they build their metrics)."""
+    import torchmetrics.image.lpip as lpip
+
+    real = lpip.LearnedPerceptualImagePatchSimilarity
+    lpip.LearnedPerceptualImagePatchSimilarity = _LeftOut
+    try:
+        yield
+    finally:
+        lpip.LearnedPerceptualImagePatchSimilarity = real
+
+
+def checkpoint_globals() -> list:
+    """The non-tensor types in nerfstudio's checkpoints (numpy scalars in optimiser and scheduler
+    state) that torch.load(weights_only=True) must be told about, and nothing else."""
+    dtypes = [type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_)]
+    return [np._core.multiarray.scalar, np.dtype, *dtypes]
+
+
+def _ns_model_config(cfg: NerfstudioConfig):
+    from semal_plugin.nerfstudio_plugin import SizedSemanticNerfWModelConfig
+
+    proposal = dict(num_levels=cfg.proposal_num_levels, log2_hashmap_size=cfg.proposal_log2_hashmap_size,
+                    hidden_dim=cfg.proposal_hidden_dim)
+    return SizedSemanticNerfWModelConfig(
+        proposal_net_args_list=[proposal | {"max_res": r} for r in cfg.proposal_max_res],
+        num_proposal_iterations=len(cfg.num_proposal_samples_per_ray),
+        semantic_loss_weight=cfg.semantic_loss_weight,
+        num_levels=cfg.num_levels,
+        max_res=cfg.max_res,
+        log2_hashmap_size=cfg.log2_hashmap_size,
+        num_proposal_samples_per_ray=tuple(cfg.num_proposal_samples_per_ray),
+        num_nerf_samples_per_ray=cfg.num_nerf_samples_per_ray,
+        eval_num_rays_per_chunk=cfg.render_chunk_rays,
+    )
+
+
+def _build_model(model_config, classes: list[str], num_train_data: int, seed: int):
+    """A SemanticNerfWModel (or the model `model_config` names) on the CPU, weights from `seed`."""
+    from nerfstudio.data.dataparsers.base_dataparser import Semantics
+    from nerfstudio.data.scene_box import SceneBox
+
+    from semal_plugin.nerfstudio_plugin import class_colours
+
+    semantics = Semantics(filenames=[], classes=list(classes), colors=class_colours(len(classes)))
+    box = SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+    with without_lpips(), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return model_config.setup(scene_box=box, num_train_data=num_train_data, metadata={"semantics": semantics})
+
+
+class _ConfigLoader:
+    """nerfstudio writes configs as YAML with Python tags; ours come back through a loader that
+    constructs only nerfstudio's, semal_plugin's, pathlib's and torch.optim's names (checkpoints are data)."""
+
+    ALLOWED = ("nerfstudio.", "semal_plugin.", "pathlib.", "torch.optim.")
+
+    @classmethod
+    def load(cls, text: str):
+        import yaml
+
+        class Loader(yaml.UnsafeLoader):
+            def find_python_name(self, name, mark):
+                if not name.startswith(cls.ALLOWED):
+                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio config name", mark)
+                return super().find_python_name(name, mark)
+
+            def find_python_module(self, name, mark):
+                if not name.startswith(cls.ALLOWED):
+                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio module", mark)
+                return super().find_python_module(name, mark)
+
+        return yaml.load(text, Loader=Loader)
+
+
+class NerfstudioField(FieldModel):
+    name = "nerfstudio"
+    config_class = NerfstudioConfig
+    # The CPU presets depart from nerfstudio's defaults only in size (module docstring).
+    _CPU = dict(labelled_ray_fraction=0.5, render_chunk_rays=8192, proposal_num_levels=5, proposal_hidden_dim=16)
+    presets = {
+        "tiny": NerfstudioConfig(
+            **_CPU, steps=200, rays_per_step=512, num_levels=6, max_res=128, log2_hashmap_size=14,
+            proposal_max_res=(64, 128), proposal_log2_hashmap_size=12,
+            num_proposal_samples_per_ray=(16, 8), num_nerf_samples_per_ray=8, image_width=80,
+        ),
+        "fast": NerfstudioConfig(
+            **_CPU, steps=1500, rays_per_step=1024, num_levels=8, max_res=512, log2_hashmap_size=17,
+            proposal_max_res=(128, 256), proposal_log2_hashmap_size=15,
+            num_proposal_samples_per_ray=(64, 32), num_nerf_samples_per_ray=24, image_width=160,
+        ),
+        "paper": NerfstudioConfig(),
+    }
+
+    def __init__(self, model, config: NerfstudioConfig, classes: list[str], keep: int, transform: np.ndarray,
+                 scale: float, near: float, far: float, device: torch.device, seed: int, step: int = 0):
+        from nerfstudio.model_components.renderers import DepthRenderer
+
+        self.model = model.to(device).eval()
+        self.model.renderer_depth = DepthRenderer(method="expected")  # module docstring: expected, not median
+        self.config = config
+        self.classes = list(classes)  # the model's classes; the first `keep` are the scene's
+        self.num_classes = int(keep)
+        self.transform = torch.as_tensor(np.asarray(transform), dtype=torch.float32, device=device)  # [3, 4]
+        self.scale = float(scale)
+        self.near, self.far = float(near), float(far)
+        self._device = torch.device(device)
+        self.seed, self.step = int(seed), int(step)
+        self._optimizer: torch.optim.Optimizer | None = None
+        self._callbacks: list | None = None
+
+    @property
+    def device(self) -> torch.device:
+        return self._device
+
+    @classmethod
+    def check_config(cls, config: NerfstudioConfig) -> None:
+        super().check_config(config)
+        require_nerfstudio()
+        for name, low in (("steps", 0), ("rays_per_step", 1), ("num_levels", 1), ("max_res", 1), ("log2_hashmap_size", 1),
+                          ("proposal_num_levels", 1), ("proposal_log2_hashmap_size", 1), ("proposal_hidden_dim", 1),
+                          ("num_nerf_samples_per_ray", 1), ("render_chunk_rays", 1)):
+            if getattr(config, name) < low:
+                raise InputError(f"--model-config.{name.replace('_', '-')} must be >= {low}, got {getattr(config, name)}")
+        if config.lr <= 0:
+            raise InputError(f"--model-config.lr must be > 0, got {config.lr}")
+        if not 0 <= config.labelled_ray_fraction <= 1:
+            raise InputError(f"--model-config.labelled-ray-fraction must lie in [0, 1], got {config.labelled_ray_fraction}")
+        n = len(config.num_proposal_samples_per_ray)
+        if not n or min(config.num_proposal_samples_per_ray) < 1:
+            raise InputError("--model-config.num-proposal-samples-per-ray needs positive sample counts, one per proposal network")
+        if len(config.proposal_max_res) != n or min(config.proposal_max_res) < 1:
+            raise InputError(f"--model-config.proposal-max-res needs {n} positive resolutions, one per proposal network")
+        if config.nerfstudio_config:
+            read_trainer_config(Path(config.nerfstudio_config))
+
+    @classmethod
+    def create(cls, scene: Scene, config: NerfstudioConfig, device: torch.device, seed: int) -> "NerfstudioField":
+        cls.check_config(config)
+        if config.nerfstudio_config:
+            return load_output(Path(config.nerfstudio_config), scene, config, torch.device(device), seed)
+        from semal_plugin.nerfstudio_plugin import nerfstudio_frame
+
+        transform, scale = nerfstudio_frame(scene)
+        ns_config = _ns_model_config(config)
+        # Distances in the model's frame: near at the nearest z, far past the farthest image corner.
+        w, h = scene.image_size
+        K = scene.intrinsics[scene.train_ids]
+        corner = np.sqrt(1 + ((w - K[:, 0, 2]) / K[:, 0, 0]).clip(K[:, 0, 2] / K[:, 0, 0]) ** 2
+                         + ((h - K[:, 1, 2]) / K[:, 1, 1]).clip(K[:, 1, 2] / K[:, 1, 1]) ** 2).max()
+        ns_config = dataclasses.replace(ns_config, near_plane=scene.near * scale, far_plane=scene.far * scale * float(corner))
+        model = _build_model(ns_config, scene.class_names, len(scene.train_ids), seed)
+        return cls(model, config, scene.class_names, scene.num_classes, transform, scale, scene.near, scene.far, device, seed)
+
+    # ----- rays ----------------------------------------------------------------------------------
+    def _bundle(self, origins: torch.Tensor, dirs: torch.Tensor, cameras: torch.Tensor):
+        """Our world rays (unit camera-z directions) as a nerfstudio RayBundle in the model's frame."""
+        from nerfstudio.cameras.rays import RayBundle
+
+        R, t = self.transform[:, :3], self.transform[:, 3]
+        norms = dirs.norm(dim=-1, keepdim=True)
+        return RayBundle(
+            origins=self.scale * (origins @ R.T + t),
+            directions=(dirs / norms) @ R.T,
+            pixel_area=torch.ones_like(norms),
+            camera_indices=cameras[:, None],
+        ), norms[:, 0]
+
+    def render_rays(self, origins: torch.Tensor, directions: torch.Tensor) -> RenderOutput:
+        self.model.eval()
+        parts: dict[str, list[torch.Tensor]] = {"rgb": [], "logits": [], "depth": []}
+        chunk = self.config.render_chunk_rays
+        with torch.no_grad():
+            for i in range(0, len(origins), chunk):
+                o = origins[i : i + chunk].to(self._device, torch.float32)
+                d = directions[i : i + chunk].to(self._device, torch.float32)
+                bundle, norms = self._bundle(o, d, torch.zeros(len(o), dtype=torch.long, device=self._device))
+                out = self.model(bundle)
+                parts["rgb"].append(out["rgb"].clamp(0, 1))
+                parts["logits"].append(out["semantics"][:, : self.num_classes])
+                parts["depth"].append((out["depth"][:, 0] / (self.scale * norms)).clamp(0, self.far))
+        if not parts["depth"]:
+            z = torch.zeros(0, device=self._device)
+            return RenderOutput(logits=z.reshape(0, self.num_classes), depth=z, rgb=z.reshape(0, 3))
+        return RenderOutput(**{k: torch.cat(v).float() for k, v in parts.items()})
+
+    # ----- training --------------------------------------------------------------------------------
+    def optimizer(self) -> torch.optim.Optimizer:
+        if self._optimizer is None:
+            groups = self.model.get_param_groups()
+            self._optimizer = torch.optim.Adam([{"params": p} for p in groups.values()], lr=self.config.lr, eps=1e-15)
+        return self._optimizer
+
+    def run_callbacks(self, step: int, location: str) -> None:
+        """The model's training callbacks at `location` (semantic-nerfw: the proposal weights' annealing)."""
+        from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCallbackLocation
+
+        if self._callbacks is None:
+            self._callbacks = self.model.get_training_callbacks(TrainingCallbackAttributes(None, None, None, None))
+        for cb in self._callbacks:
+            cb.run_callback_at_location(step, TrainingCallbackLocation[location])
+
+    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+
+        t_start = time.perf_counter()
+        cfg = self.config
+        ids = scene.train_ids
+        n, h, w = labels.shape
+        if n != len(ids) or (w, h) != scene.image_size:
+            raise ValueError(f"labels {labels.shape} do not match {len(ids)} training frames of {scene.image_size}")
+        dev = self._device
+        images = torch.from_numpy(np.ascontiguousarray(scene.images[ids])).to(dev).reshape(-1, 3)
+        flat_labels = torch.from_numpy(labels.astype(np.int64)).to(dev).reshape(-1)
+        labelled = torch.nonzero(flat_labels >= 0).squeeze(1)
+        K = torch.from_numpy(scene.intrinsics[ids].astype(np.float32)).to(dev)
+        c2w = torch.from_numpy(scene.poses[ids].astype(np.float32)).to(dev)
+        opt = self.optimizer()
+        gen = torch.Generator(device=dev)
+        gen.manual_seed(self.seed * 1_000_003 + self.step)
+        n_lab = int(round(cfg.labelled_ray_fraction * cfg.rays_per_step)) if len(labelled) else 0
+        loss = torch.full((), float("nan"))
+        self.model.train()
+        # nerfstudio's samplers jitter with torch's global generator: seeded here, restored after.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed * 1_000_003 + self.step)
+            for _ in range(cfg.steps):
+                self.run_callbacks(self.step, "BEFORE_TRAIN_ITERATION")
+                flat = torch.randint(n * h * w, (cfg.rays_per_step - n_lab,), generator=gen, device=dev)
+                if n_lab:
+                    flat = torch.cat([flat, labelled[torch.randint(len(labelled), (n_lab,), generator=gen, device=dev)]])
+                frame, pix = flat // (h * w), flat % (h * w)
+                o, d = pixel_rays_torch(K[frame], c2w[frame], pix % w, pix // w)
+                bundle, _ = self._bundle(o, d, frame % self.model.num_train_data)
+                lab = flat_labels[flat]
+                batch = {"image": images[flat].float() / 255.0, "semantics": torch.where(lab >= 0, lab, IGNORE)[:, None]}
+                outputs = self.model(bundle)
+                metrics = self.model.get_metrics_dict(outputs, batch)
+                losses = self.model.get_loss_dict(outputs, batch, metrics)
+                if not (lab >= 0).any():
+                    del losses["semantics_loss"]  # the mean over no labelled ray is NaN
+                loss = sum(losses.values())
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                self.run_callbacks(self.step, "AFTER_TRAIN_ITERATION")
+                self.step += 1
+        self.model.eval()
+        seconds = time.perf_counter() - t_start
+        return TrainStats(
+            steps=cfg.steps,
+            seconds=seconds,
+            rays_per_s=cfg.steps * cfg.rays_per_step / seconds if seconds > 0 else 0.0,
+            samples_per_ray=float(sum(self.model.config.num_proposal_samples_per_ray) + self.model.config.num_nerf_samples_per_ray),
+            final_loss=float(loss.detach()),
+        )
+
+    # ----- files -------------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        import yaml
+
+        state = {
+            "format": FORMAT,
+            "config": asdict(self.config),
+            "model_config": yaml.dump(self.model.config),
+            "classes": self.classes,
+            "keep": self.num_classes,
+            "num_train_data": int(self.model.num_train_data),
+            "transform": self.transform.cpu(),
+            "scale": self.scale,
+            "near": self.near,
+            "far": self.far,
+            "model": self.model.state_dict(),
+            "step": self.step,
+            "seed": self.seed,
+        }
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        atomic_write_bytes(Path(path), buf.getvalue())
+
+    @classmethod
+    def load(cls, path: Path, device: torch.device) -> "NerfstudioField":
+        require_nerfstudio()
+        path = Path(path)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except (OSError, RuntimeError, EOFError) as e:
+            raise InputError(f"{path}: not a readable field checkpoint ({e})") from None
+        if not isinstance(state, dict) or state.get("format") != FORMAT:
+            raise InputError(f"{path}: not a 'nerfstudio' checkpoint")
+        model = _build_model(_ConfigLoader.load(state["model_config"]), state["classes"], state["num_train_data"], state["seed"])
+        model.load_state_dict(state["model"])
+        cfg = config_from_dict(NerfstudioConfig, state["config"])
+        field = cls(model, cfg, state["classes"], state["keep"], state["transform"].numpy(), state["scale"],
+                    state["near"], state["far"], torch.device(device), state["seed"], state["step"])
+        if field.step:  # the proposal weights' annealing is the sampler's state, not the weights'
+            field.run_callbacks(field.step - 1, "BEFORE_TRAIN_ITERATION")
+        return field
+
+
+# ----- ns-train outputs ------------------------------------------------------------------------
+
+
+def read_trainer_config(path: Path):
+    """The TrainerConfig of an ns-train output, checked to be a semantic model with a checkpoint."""
+    from nerfstudio.engine.trainer import TrainerConfig
+    from nerfstudio.models.semantic_nerfw import SemanticNerfWModelConfig
+
+    if not path.is_file():
+        raise InputError(f"{path}: file not found (--model-config.nerfstudio-config names an ns-train output's config.yml)")
+    try:
+        config = _ConfigLoader.load(path.read_text())
+    except Exception as e:  # noqa: BLE001 - yaml's and the tags' own errors
+        raise InputError(f"{path}: not a nerfstudio output's config.yml ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    if not isinstance(config, TrainerConfig):
+        raise InputError(f"{path}: not a nerfstudio output's config.yml (it holds no TrainerConfig)")
+    model = config.pipeline.model
+    if not isinstance(model, SemanticNerfWModelConfig):
+        raise InputError(f"{path}: model '{config.method_name}' ({type(model).__name__}) has no semantic head: train one with ns-train semantic-nerfw")
+    if not checkpoints(path, config):
+        raise InputError(f"{path}: no checkpoint in {path.parent / config.relative_model_dir} (step-*.ckpt)")
+    return config
+
+
+def checkpoints(path: Path, config) -> list[Path]:
+    """An output's checkpoints, oldest first; they lie beside its config.yml wherever it was moved."""
+    return sorted((path.parent / config.relative_model_dir).glob("step-*.ckpt"))
+
+
+def load_output(path: Path, scene: Scene, config: NerfstudioConfig, device: torch.device, seed: int) -> NerfstudioField:
+    """The semantic model of an ns-train output, as nerfstudio's eval_setup loads it (its dataparser
+    on its data builds the model; the latest checkpoint fills it), as a field of `scene`."""
+    import pickle
+
+    from nerfstudio.configs.method_configs import all_methods
+
+    from semal_plugin.nerfstudio_plugin import UNLABELLED
+
+    trainer = read_trainer_config(path)
+    if trainer.method_name in all_methods:
+        trainer.pipeline.datamanager._target = all_methods[trainer.method_name].pipeline.datamanager._target
+    try:
+        with without_lpips():
+            pipeline = trainer.pipeline.setup(device="cpu", test_mode="inference")
+    except InputError as e:
+        raise InputError(f"{path}: its data cannot be read ({e})") from None
+    except (OSError, AssertionError, ValueError) as e:
+        raise InputError(f"{path}: its data cannot be read ({type(e).__name__}: {e})") from None
+    ckpt = checkpoints(path, trainer)[-1]
+    try:
+        with torch.serialization.safe_globals(checkpoint_globals()):
+            loaded = torch.load(ckpt, map_location="cpu", weights_only=True)
+        pipe_state = loaded["pipeline"]
+        step = int(loaded["step"])
+    except (OSError, RuntimeError, EOFError, KeyError, TypeError, pickle.UnpicklingError) as e:
+        raise InputError(f"{ckpt}: not a readable nerfstudio checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    model = pipeline.model
+    state = {k.removeprefix("_model.").removeprefix("module."): v for k, v in pipe_state.items() if k.startswith("_model.")}
+    model.update_to_step(step)
+    try:
+        result = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:
+        raise InputError(f"{ckpt}: does not match the model of {path.name} ({str(e).splitlines()[-1].strip()})") from None
+    if result.missing_keys:
+        raise InputError(f"{ckpt}: does not match the model of {path.name} (it lacks {len(result.missing_keys)} of its tensors, e.g. {result.missing_keys[0]})")
+    classes = list(model.semantics.classes)
+    keep = len(classes) - 1 if classes[-1:] == [UNLABELLED] and classes[:-1] == scene.class_names else len(classes)
+    if classes[:keep] != scene.class_names:
+        raise InputError(
+            f"{path}: the model's {len(classes)} classes ({', '.join(classes[:4])}, ...) are not the scene's "
+            f"{scene.num_classes} ({', '.join(scene.class_names[:4])}, ...)"
+        )
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    return NerfstudioField(model, config, classes, keep, outputs.dataparser_transform.double().numpy(),
+                           float(outputs.dataparser_scale), scene.near, scene.far, device, seed, step)
