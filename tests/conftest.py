@@ -21,3 +21,14 @@ def tiny_scene_dir(tmp_path_factory) -> Path:
 
     out = tmp_path_factory.mktemp("tiny_room")
     return generate_synthetic(out, seed=0, width=64, height=48, num_frames=40)
+
+
+@pytest.fixture(scope="session")
+def ns_output(tiny_scene_dir, tmp_path_factory) -> Path:
+    """config.yml of `ns-train semantic-nerfw --data <tiny room> ... semal-data` (4 iterations);
+    skips where the [nerfstudio] extra is not installed, fails where it should be."""
+    from extras import extra
+    from ns_train import ns_train
+
+    extra("nerfstudio", "nerfstudio")
+    return ns_train(tmp_path_factory.mktemp("ns_outputs"), ["--data", str(tiny_scene_dir), "semal-data", "--kind", "replica"])
