@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import torch
 
+from extras import extra
+
 from semal_plugin.errors import InputError
 from semal_plugin.field import FieldConfig, FieldModel, get_adapter
 from semal_plugin.geometry.rays import pixel_rays
@@ -24,6 +26,17 @@ from semal_plugin.scene import load_scene
 
 CPU = torch.device("cpu")
 NAMES = sorted(available(ADAPTER_GROUP))
+# Built-in adapters of an optional extra: adapter -> (extra, module it needs). Their tests skip
+# without the extra and fail where scripts/setup.sh installed it (tests/extras.py).
+NEEDS_EXTRA = {"nerfstudio": ("nerfstudio", "nerfstudio")}
+
+
+@pytest.fixture(autouse=True)
+def _adapter_extra(request):
+    params = getattr(request.node, "callspec", None)
+    name = params.params.get("name") if params else None
+    if name in NEEDS_EXTRA:
+        extra(*NEEDS_EXTRA[name])
 
 
 def _trainable(name: str) -> bool | None:
