@@ -115,10 +115,12 @@ def without_lpips():
 
 
 def checkpoint_globals() -> list:
-    """The non-tensor types in nerfstudio's checkpoints (numpy scalars in optimiser and scheduler
-    state) that torch.load(weights_only=True) must be told about, and nothing else."""
-    dtypes = [type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_)]
-    return [np._core.multiarray.scalar, np.dtype, *dtypes]
+    """What torch.load(weights_only=True) must be allowed beyond tensors to read nerfstudio's
+    checkpoints: a learning-rate scheduler's state holds numpy float64 scalars, nothing else does."""
+    from numpy.dtypes import Float64DType
+
+    core = np._core if hasattr(np, "_core") else np.core  # numpy 2 renamed the package
+    return [core.multiarray.scalar, np.dtype, Float64DType]
 
 
 def _ns_model_config(cfg: NerfstudioConfig):
@@ -154,8 +156,9 @@ def _build_model(model_config, classes: list[str], num_train_data: int, seed: in
 
 
 class _ConfigLoader:
-    """nerfstudio writes configs as YAML with Python tags; ours come back through a loader that
-    constructs only nerfstudio's, semal_plugin's, pathlib's and torch.optim's names (checkpoints are data)."""
+    """nerfstudio writes configs as YAML with Python tags; the model config in our checkpoints comes
+    back through a loader that constructs only nerfstudio's, semal_plugin's, pathlib's and
+    torch.optim's names (a checkpoint is data, read with weights_only)."""
 
     ALLOWED = ("nerfstudio.", "semal_plugin.", "pathlib.", "torch.optim.")
 
@@ -237,6 +240,13 @@ class NerfstudioField(FieldModel):
             raise InputError(f"--model-config.proposal-max-res needs {n} positive resolutions, one per proposal network")
         if config.nerfstudio_config:
             read_trainer_config(Path(config.nerfstudio_config))
+
+    @classmethod
+    def check_scene(cls, scene: Scene, config: NerfstudioConfig) -> None:
+        """An ns-train output is loaded once here, so that its every problem (data, checkpoint,
+        classes) is known before a run writes anything; `create` loads it again."""
+        if config.nerfstudio_config:
+            load_output(Path(config.nerfstudio_config), scene, config, torch.device("cpu"), 0)
 
     @classmethod
     def create(cls, scene: Scene, config: NerfstudioConfig, device: torch.device, seed: int) -> "NerfstudioField":
@@ -411,8 +421,11 @@ def read_trainer_config(path: Path):
 
     if not path.is_file():
         raise InputError(f"{path}: file not found (--model-config.nerfstudio-config names an ns-train output's config.yml)")
+    import yaml
+
     try:
-        config = _ConfigLoader.load(path.read_text())
+        # As nerfstudio's eval_setup reads it: the output's dataparser may come from any plugin.
+        config = yaml.load(path.read_text(), Loader=yaml.Loader)
     except Exception as e:  # noqa: BLE001 - yaml's and the tags' own errors
         raise InputError(f"{path}: not a nerfstudio output's config.yml ({type(e).__name__}: {str(e).splitlines()[0]})") from None
     if not isinstance(config, TrainerConfig):
@@ -436,8 +449,6 @@ def load_output(path: Path, scene: Scene, config: NerfstudioConfig, device: torc
     import pickle
 
     from nerfstudio.configs.method_configs import all_methods
-
-    from semal_plugin.nerfstudio_plugin import UNLABELLED
 
     trainer = read_trainer_config(path)
     if trainer.method_name in all_methods:
@@ -467,12 +478,21 @@ def load_output(path: Path, scene: Scene, config: NerfstudioConfig, device: torc
     if result.missing_keys:
         raise InputError(f"{ckpt}: does not match the model of {path.name} (it lacks {len(result.missing_keys)} of its tensors, e.g. {result.missing_keys[0]})")
     classes = list(model.semantics.classes)
-    keep = len(classes) - 1 if classes[-1:] == [UNLABELLED] and classes[:-1] == scene.class_names else len(classes)
-    if classes[:keep] != scene.class_names:
-        raise InputError(
-            f"{path}: the model's {len(classes)} classes ({', '.join(classes[:4])}, ...) are not the scene's "
-            f"{scene.num_classes} ({', '.join(scene.class_names[:4])}, ...)"
-        )
+    keep = scene_columns(classes, scene, path)
     outputs = pipeline.datamanager.train_dataparser_outputs
     return NerfstudioField(model, config, classes, keep, outputs.dataparser_transform.double().numpy(),
                            float(outputs.dataparser_scale), scene.near, scene.far, device, seed, step)
+
+
+def scene_columns(classes: list[str], scene: Scene, path: Path) -> int:
+    """How many of the model's logits are the scene's classes: all, or all but semal-data's trailing
+    `unlabelled`; other classes are one InputError."""
+    from semal_plugin.nerfstudio_plugin import UNLABELLED
+
+    keep = len(classes) - 1 if classes[-1:] == [UNLABELLED] and classes[:-1] == scene.class_names else len(classes)
+    if classes[:keep] != scene.class_names:
+        raise InputError(
+            f"{path}: the model's {len(classes)} classes ({', '.join(classes[:3])}, ...) are not the scene's "
+            f"{scene.num_classes} ({', '.join(scene.class_names[:3])}, ...)"
+        )
+    return keep

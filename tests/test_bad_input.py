@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -14,6 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
+from extras import extra
 from scene_files import write_nerfstudio, write_scannet
 from semal_plugin.cli.main import main
 
@@ -38,6 +40,14 @@ class Ctx:
     tmp: Path
     scene: Path  # the tiny built-in room (Replica layout), read-only
     run: Path  # a finished 2-round tiny run, read-only
+    request: pytest.FixtureRequest  # for fixtures only some rows need (ns_output)
+
+    def ns_output_copy(self) -> Path:
+        """config.yml of a copy of tests/conftest.py's ns-train output (its checkpoint beside it)."""
+        src = self.request.getfixturevalue("ns_output").parent
+        dst = self.tmp / "ns_output"
+        shutil.copytree(src, dst)
+        return dst / "config.yml"
 
     def scene_copy(self) -> Path:
         dst = self.tmp / "scene"
@@ -59,6 +69,8 @@ class Case:
     id: str
     make: Callable[[Ctx], tuple[list, Path | None]]  # -> (argv, the directory that must not change)
     expect: str  # in the one line of stderr
+    extra: str | None = None  # the row needs this extra (tests/extras.py), and its module of the same name
+    without: str | None = None  # the command runs as if this module were not installed
 
 
 def _traj_line(ctx: Ctx, line: int, matrix: np.ndarray):
@@ -201,6 +213,63 @@ def _png_of_unselected_frame(folder, lab):
     cv2.imwrite(str(folder / f"{lab.frame_names[t]}.png"), np.ones(lab.regions.maps.shape[1:], np.uint8))
 
 
+def _ns(make_config):
+    """`run --model nerfstudio` from an ns-train output made by `make_config(ctx)` -> config.yml."""
+
+    def make(ctx: Ctx):
+        out = ctx.tmp / "out"
+        return ctx.base(out, "--model", "nerfstudio", "--model-config.nerfstudio-config", make_config(ctx)), out
+
+    return make
+
+
+def _ns_checkpoint(change):
+    """A copy of the ns-train output with its checkpoint's state changed by `change(state)`."""
+
+    def make_config(ctx: Ctx) -> Path:
+        import torch
+
+        from semal_plugin.adapters.nerfstudio_field import checkpoint_globals
+
+        config = ctx.ns_output_copy()
+        ckpt = next((config.parent / "nerfstudio_models").glob("step-*.ckpt"))
+        with torch.serialization.safe_globals(checkpoint_globals()):
+            state = torch.load(ckpt, weights_only=True)
+        change(state)
+        torch.save(state, ckpt)
+        return config
+
+    return make_config
+
+
+def _widen_first_field_tensor(state):
+    key = next(k for k, v in state["pipeline"].items() if k.startswith("_model.field.") and v.ndim == 2)
+    state["pipeline"][key] = torch_zeros_like_wider(state["pipeline"][key])
+
+
+def torch_zeros_like_wider(t):
+    import torch
+
+    return torch.zeros(t.shape[0] + 1, *t.shape[1:])
+
+
+def _nerfacto_output(ctx: Ctx) -> Path:
+    """nerfstudio's own nerfacto config, written as ns-train writes it (no semantic head)."""
+    from nerfstudio.configs.method_configs import method_configs
+
+    config = method_configs["nerfacto"]
+    config.output_dir, config.experiment_name, config.timestamp = ctx.tmp / "outputs", "room", "t"
+    config.save_config()
+    return config.get_base_dir() / "config.yml"
+
+
+def _other_classes(ctx: Ctx) -> Path:
+    names = json.loads((ctx.scene / "classes.json").read_text())
+    path = ctx.tmp / "other-classes.json"
+    path.write_text(json.dumps({k: f"other_{v}" for k, v in names.items()}))
+    return path
+
+
 def _bare_scene(ctx: Ctx) -> Path:
     scene = ctx.scene_copy()
     shutil.rmtree(scene / "Sequence_1" / "semantic_class")
@@ -247,6 +316,23 @@ CASES = [
     Case("strategy-unknown", _run("--strategy", "maxmn"), "unknown strategy 'maxmn'"),
     Case("preset-unknown", _run("--preset", "huge"), "unknown preset 'huge' for model 'hash_grid'"),
     Case("model-cannot-train", lambda c: (c.base(c.tmp / "out") + ["--model", "onnx"], c.tmp / "out"), "cannot train"),
+    # the nerfstudio adapter: nerfstudio missing, ns-train outputs that are none, do not match or have no semantic head
+    Case("nerfstudio-not-installed", _run("--model", "nerfstudio"), "needs nerfstudio, which is not installed", without="nerfstudio"),
+    Case("nerfstudio-config-missing", _ns(lambda c: c.tmp / "outputs" / "config.yml"), "config.yml: file not found", extra="nerfstudio"),
+    Case("nerfstudio-config-not-an-output", _ns(lambda c: (c.tmp / "config.yml").write_text("a: 1\n") and c.tmp / "config.yml"),
+         "not a nerfstudio output's config.yml (it holds no TrainerConfig)", extra="nerfstudio"),
+    Case("nerfstudio-config-not-yaml", _ns(lambda c: (c.tmp / "config.yml").write_text("a: [\n") and c.tmp / "config.yml"),
+         "not a nerfstudio output's config.yml (", extra="nerfstudio"),
+    Case("nerfstudio-no-semantic-head", _ns(_nerfacto_output), "model 'nerfacto' (NerfactoModelConfig) has no semantic head", extra="nerfstudio"),
+    Case("nerfstudio-no-checkpoint", _ns(lambda c: ([p.unlink() for p in (c.ns_output_copy().parent / "nerfstudio_models").iterdir()],
+                                                    c.tmp / "ns_output" / "config.yml")[1]), "no checkpoint in", extra="nerfstudio"),
+    Case("nerfstudio-checkpoint-garbage", _ns(lambda c: ([p.write_bytes(b"not a checkpoint") for p in (c.ns_output_copy().parent / "nerfstudio_models").iterdir()],
+                                                         c.tmp / "ns_output" / "config.yml")[1]), "not a readable nerfstudio checkpoint", extra="nerfstudio"),
+    Case("nerfstudio-checkpoint-mismatch", _ns(_ns_checkpoint(_widen_first_field_tensor)), "does not match the model of config.yml", extra="nerfstudio"),
+    Case("nerfstudio-checkpoint-incomplete", _ns(_ns_checkpoint(lambda st: st["pipeline"].pop(next(k for k in st["pipeline"] if k.startswith("_model.field."))))),
+         "does not match the model of config.yml (it lacks 1 of its tensors", extra="nerfstudio"),
+    Case("nerfstudio-other-classes", lambda c: (_ns(lambda c: c.ns_output_copy())(c)[0] + ["--classes", _other_classes(c)], c.tmp / "out"),
+         "are not the scene's 25 (other_wall", extra="nerfstudio"),
     # run directories
     Case("output-a-file", lambda c: ((c.tmp / "f").write_text("x"), c.base(c.tmp / "f"))[1:] + (c.tmp / "f",), "is a file"),
     Case("output-unwritable", lambda c: (c.base("/proc/semal-plugin-test/run"), None), "cannot create the run directory"),
@@ -311,11 +397,15 @@ def finished_run(tiny_scene_dir, tmp_path_factory, capsys_module=None):
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
-def test_bad_input_is_one_sentence_exit_2_and_nothing_written(case, tiny_scene_dir, finished_run, tmp_path, capsys):
-    ctx = Ctx(tmp_path, tiny_scene_dir, finished_run)
+def test_bad_input_is_one_sentence_exit_2_and_nothing_written(case, tiny_scene_dir, finished_run, tmp_path, capsys, request, monkeypatch):
+    if case.extra:
+        extra(case.extra, case.extra)
+    ctx = Ctx(tmp_path, tiny_scene_dir, finished_run, request)
     args, watched = case.make(ctx)
     before = snapshot(watched)
     run_before = snapshot(finished_run)
+    if case.without:
+        monkeypatch.setitem(sys.modules, case.without, None)  # `import` of it raises ImportError
     code, err = cli(args, capsys)
     lines = err.strip().splitlines()
     assert code == 2, err

@@ -77,6 +77,11 @@ class FieldModel(ABC):
             raise InputError(f"--model-config.image-width must be 0 (the scene's width) or positive, got {config.image_width}")
 
     @classmethod
+    def check_scene(cls, scene: Scene, config: FieldConfig) -> None:
+        """Refuse, with one InputError, a scene that this config cannot be used with (a field trained
+        elsewhere for other classes); called before a run writes anything. Most adapters take any."""
+
+    @classmethod
     @abstractmethod
     def create(cls, scene: Scene, config: FieldConfig, device: torch.device, seed: int) -> "FieldModel":
         """An untrained field for this scene (its classes and bounds) with this config."""

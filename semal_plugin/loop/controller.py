@@ -126,6 +126,7 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
     strategy = get_strategy(config.strategy)
     device = resolve_device(config.device)
     scene = working_scene(config)
+    adapter.check_scene(scene, config.model_config)
     train_labels = scene.labels[scene.train_ids]
     regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
     person = config.oracle == "person"
