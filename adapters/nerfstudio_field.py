@@ -314,57 +314,71 @@ class NerfstudioField(FieldModel):
         for cb in self._callbacks:
             cb.run_callback_at_location(step, TrainingCallbackLocation[location])
 
-    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
+    @property
+    def samples_per_ray(self) -> int:
+        """Network evaluations per ray: every proposal network's samples, then the field's."""
+        return sum(self.model.config.num_proposal_samples_per_ray) + self.model.config.num_nerf_samples_per_ray
 
+    def prepare_training(self, scene: Scene, labels: np.ndarray) -> "_TrainingFrames":
+        """The training frames on the device: fit's setup, split out so that `bench train` times the steps alone."""
+        return _TrainingFrames(scene, np.asarray(labels), self._device)
+
+    def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
         t_start = time.perf_counter()
-        cfg = self.config
-        ids = scene.train_ids
-        n, h, w = labels.shape
-        if n != len(ids) or (w, h) != scene.image_size:
-            raise ValueError(f"labels {labels.shape} do not match {len(ids)} training frames of {scene.image_size}")
-        dev = self._device
-        images = torch.from_numpy(np.ascontiguousarray(scene.images[ids])).to(dev).reshape(-1, 3)
-        flat_labels = torch.from_numpy(labels.astype(np.int64)).to(dev).reshape(-1)
-        labelled = torch.nonzero(flat_labels >= 0).squeeze(1)
-        K = torch.from_numpy(scene.intrinsics[ids].astype(np.float32)).to(dev)
-        c2w = torch.from_numpy(scene.poses[ids].astype(np.float32)).to(dev)
+        stats = self.train_steps(self.prepare_training(scene, labels), self.config.steps, progress)
+        stats.seconds = time.perf_counter() - t_start
+        return stats
+
+    def train_steps(self, data: "_TrainingFrames", steps: int, progress: bool = False) -> TrainStats:
+        """`steps` steps of nerfstudio's forward, losses and callbacks (module docstring)."""
+        from semal_plugin.field.trainer import _progress
+
+        cfg, dev = self.config, self._device
         opt = self.optimizer()
         gen = torch.Generator(device=dev)
         gen.manual_seed(self.seed * 1_000_003 + self.step)
-        n_lab = int(round(cfg.labelled_ray_fraction * cfg.rays_per_step)) if len(labelled) else 0
+        n_lab = int(round(cfg.labelled_ray_fraction * cfg.rays_per_step)) if len(data.labelled) else 0
         loss = torch.full((), float("nan"))
+        bar = _progress(progress)
+        task = bar.add_task(f"training {self.name}", total=steps, loss=float("nan"), rays=0.0) if bar else None
+        t_start = time.perf_counter()
         self.model.train()
         # nerfstudio's samplers jitter with torch's global generator: seeded here, restored after.
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.seed * 1_000_003 + self.step)
-            for _ in range(cfg.steps):
-                self.run_callbacks(self.step, "BEFORE_TRAIN_ITERATION")
-                flat = torch.randint(n * h * w, (cfg.rays_per_step - n_lab,), generator=gen, device=dev)
-                if n_lab:
-                    flat = torch.cat([flat, labelled[torch.randint(len(labelled), (n_lab,), generator=gen, device=dev)]])
-                frame, pix = flat // (h * w), flat % (h * w)
-                o, d = pixel_rays_torch(K[frame], c2w[frame], pix % w, pix // w)
-                bundle, _ = self._bundle(o, d, frame % self.model.num_train_data)
-                lab = flat_labels[flat]
-                batch = {"image": images[flat].float() / 255.0, "semantics": torch.where(lab >= 0, lab, IGNORE)[:, None]}
-                outputs = self.model(bundle)
-                metrics = self.model.get_metrics_dict(outputs, batch)
-                losses = self.model.get_loss_dict(outputs, batch, metrics)
-                if not (lab >= 0).any():
-                    del losses["semantics_loss"]  # the mean over no labelled ray is NaN
-                loss = sum(losses.values())
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                self.run_callbacks(self.step, "AFTER_TRAIN_ITERATION")
-                self.step += 1
-        self.model.eval()
+        try:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(self.seed * 1_000_003 + self.step)
+                for i in range(steps):
+                    self.run_callbacks(self.step, "BEFORE_TRAIN_ITERATION")
+                    flat = torch.randint(data.num_pixels, (cfg.rays_per_step - n_lab,), generator=gen, device=dev)
+                    if n_lab:
+                        flat = torch.cat([flat, data.labelled[torch.randint(len(data.labelled), (n_lab,), generator=gen, device=dev)]])
+                    o, d, frame = data.rays(flat)
+                    bundle, _ = self._bundle(o, d, frame % self.model.num_train_data)
+                    lab = data.labels[flat]
+                    batch = {"image": data.images[flat].float() / 255.0, "semantics": torch.where(lab >= 0, lab, IGNORE)[:, None]}
+                    outputs = self.model(bundle)
+                    losses = self.model.get_loss_dict(outputs, batch, self.model.get_metrics_dict(outputs, batch))
+                    if not (lab >= 0).any():
+                        del losses["semantics_loss"]  # the mean over no labelled ray is NaN
+                    loss = sum(losses.values())
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    opt.step()
+                    self.run_callbacks(self.step, "AFTER_TRAIN_ITERATION")
+                    self.step += 1
+                    if bar is not None and (i % 10 == 9 or i == steps - 1):
+                        rate = (i + 1) * cfg.rays_per_step / (time.perf_counter() - t_start)
+                        bar.update(task, completed=i + 1, loss=float(loss.detach()), rays=rate)
+        finally:
+            if bar is not None:
+                bar.stop()
+            self.model.eval()
         seconds = time.perf_counter() - t_start
         return TrainStats(
-            steps=cfg.steps,
+            steps=steps,
             seconds=seconds,
-            rays_per_s=cfg.steps * cfg.rays_per_step / seconds if seconds > 0 else 0.0,
-            samples_per_ray=float(sum(self.model.config.num_proposal_samples_per_ray) + self.model.config.num_nerf_samples_per_ray),
+            rays_per_s=steps * cfg.rays_per_step / seconds if seconds > 0 else 0.0,
+            samples_per_ray=float(self.samples_per_ray),
             final_loss=float(loss.detach()),
         )
 
@@ -409,6 +423,28 @@ class NerfstudioField(FieldModel):
         if field.step:  # the proposal weights' annealing is the sampler's state, not the weights'
             field.run_callbacks(field.step - 1, "BEFORE_TRAIN_ITERATION")
         return field
+
+
+class _TrainingFrames:
+    """The training frames' colours, labels (-1 = not labelled) and cameras on the device."""
+
+    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device):
+        ids = scene.train_ids
+        n, h, w = labels.shape
+        if n != len(ids) or (w, h) != scene.image_size:
+            raise ValueError(f"labels {labels.shape} do not match {len(ids)} training frames of {scene.image_size}")
+        self.h, self.w, self.num_pixels = h, w, n * h * w
+        self.images = torch.from_numpy(np.ascontiguousarray(scene.images[ids])).to(device).reshape(-1, 3)
+        self.labels = torch.from_numpy(labels.astype(np.int64)).to(device).reshape(-1)
+        self.labelled = torch.nonzero(self.labels >= 0).squeeze(1)
+        self.K = torch.from_numpy(scene.intrinsics[ids].astype(np.float32)).to(device)
+        self.c2w = torch.from_numpy(scene.poses[ids].astype(np.float32)).to(device)
+
+    def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """World rays through flat pixel indices (frame * H * W + v * W + u), and their frames."""
+        frame, pix = flat // (self.h * self.w), flat % (self.h * self.w)
+        o, d = pixel_rays_torch(self.K[frame], self.c2w[frame], pix % self.w, pix // self.w)
+        return o, d, frame
 
 
 # ----- ns-train outputs ------------------------------------------------------------------------
