@@ -3,8 +3,10 @@
 Needs the [nerfstudio] extra (README, "Using semal-plugin with nerfstudio"); nerfstudio is imported
 only when a field is made or loaded, so everything else works without it.
 
-A new field (`create`) is nerfstudio's `SemanticNerfWModel` built from its model config: a nerfacto
-hash-grid field with a semantic head, two proposal networks, scene contraction. `fit` runs
+A new field (`create`) is nerfstudio's semantic-nerfw built from its model config: a nerfacto
+hash-grid field with a semantic head, two proposal networks, scene contraction; the proposal
+networks are sized by the config (semal_plugin.nerfstudio_plugin.SizedSemanticNerfWModel; `paper`
+keeps semantic-nerfw's sizes). `fit` runs
 nerfstudio's own forward, losses and training callbacks on rays of our scene: colour on every
 training pixel, nerfstudio's cross-entropy only on labelled ones (our -1 becomes its ignore index
 -100, and a batch without a labelled ray leaves the term out instead of giving NaN). `paper` is
@@ -16,7 +18,7 @@ A field trained elsewhere: `--model-config.nerfstudio-config outputs/.../config.
 `ns-train` output of a semantic model (its classes must be the scene's); with
 `--model-config.steps 0` the loop scores that field as it is. The output is read like nerfstudio's
 `eval_setup` (its config, its dataparser on its data, its latest checkpoint), with the checkpoint
-unpickled under `weights_only` plus exactly the numpy types nerfstudio's optimiser state holds.
+unpickled under `weights_only` plus exactly the numpy types a scheduler's state holds.
 
 Conventions (semal_plugin.nerfstudio_plugin): world points map into the model's frame with its
 dataparser transform and scale, p_ns = s (R p + t); nerfstudio's rays have unit directions, so the
@@ -192,9 +194,9 @@ class NerfstudioField(FieldModel):
             num_proposal_samples_per_ray=(16, 8), num_nerf_samples_per_ray=8, image_width=80,
         ),
         "fast": NerfstudioConfig(
-            **_CPU, steps=1500, rays_per_step=1024, num_levels=8, max_res=512, log2_hashmap_size=17,
+            **_CPU, steps=1000, rays_per_step=512, num_levels=8, max_res=512, log2_hashmap_size=17,
             proposal_max_res=(128, 256), proposal_log2_hashmap_size=15,
-            num_proposal_samples_per_ray=(64, 32), num_nerf_samples_per_ray=24, image_width=160,
+            num_proposal_samples_per_ray=(32, 16), num_nerf_samples_per_ray=16, image_width=160,
         ),
         "paper": NerfstudioConfig(),
     }
