@@ -262,8 +262,9 @@ class NerfstudioField(FieldModel):
         # Distances in the model's frame: near at the nearest z, far past the farthest image corner.
         w, h = scene.image_size
         K = scene.intrinsics[scene.train_ids]
-        corner = np.sqrt(1 + ((w - K[:, 0, 2]) / K[:, 0, 0]).clip(K[:, 0, 2] / K[:, 0, 0]) ** 2
-                         + ((h - K[:, 1, 2]) / K[:, 1, 1]).clip(K[:, 1, 2] / K[:, 1, 1]) ** 2).max()
+        tan_x = np.maximum(K[:, 0, 2], w - K[:, 0, 2]) / K[:, 0, 0]
+        tan_y = np.maximum(K[:, 1, 2], h - K[:, 1, 2]) / K[:, 1, 1]
+        corner = np.sqrt(1 + tan_x**2 + tan_y**2).max()  # |d| of the farthest corner's unit-z direction
         ns_config = dataclasses.replace(ns_config, near_plane=scene.near * scale, far_plane=scene.far * scale * float(corner))
         model = _build_model(ns_config, scene.class_names, len(scene.train_ids), seed)
         return cls(model, config, scene.class_names, scene.num_classes, transform, scale, scene.near, scene.far, device, seed)
