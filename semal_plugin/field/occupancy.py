@@ -65,9 +65,6 @@ class OccupancyGrid:
         return cls(occ.bool().to(device), lo.to(device), voxel)
 
     def to(self, device: torch.device | str) -> "OccupancyGrid":
-        """This grid on `device`: itself where it already is (a scene's grid stays one object)."""
-        if self.occupied.device == torch.device(device):
-            return self
         return OccupancyGrid(self.occupied.to(device), self.lo.to(device), self.voxel)
 
     def state(self) -> dict:

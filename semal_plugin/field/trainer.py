@@ -20,7 +20,6 @@ from ..scene import Scene
 from .base import TrainStats
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig
-from .scene_memo import SCENE_MEMO
 
 if TYPE_CHECKING:
     from .volumetric import VolumetricField
@@ -66,39 +65,35 @@ class TrainingData:
         self.class_counts = counts[counts > 0]
         starts = torch.cumsum(counts, 0) - counts
         self.class_starts = starts[counts > 0]
-        # Depth-guided sampling: the grid band of every training pixel. The pixel's ray, colour
-        # and sensor depth go into the same per-pixel table, so that a step draws its rays with
-        # one gather instead of recomputing them (tens of small kernels a step). Both depend on
-        # the scene and the grid alone, so they are built once per scene (scene_memo), and the
-        # grid of a scene is one object (VolumetricField.create).
+        # Depth-guided sampling: the grid band of every training pixel, found once per fit. The
+        # pixel's ray, colour and sensor depth go into the same per-pixel table, so that a step
+        # draws its rays with one gather instead of recomputing them (tens of small kernels a step).
         self.band = None
         self.table = None
-        self.runs = runs
-        if grid is not None:
-            full = n * h * w * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES
-            key = ("ray table", grid, runs, str(device), full)  # the grid itself: hashed by identity
-            self.table, self.band = SCENE_MEMO.get(scene, key, lambda: self._ray_table(scene, grid, runs, full))
-
-    def _ray_table(self, scene: Scene, grid: OccupancyGrid, runs: int, full: bool):
-        """(table, band): rows [origin, direction, band start, band end, colour, depth] of every
-        training pixel and the band as views of it; without `full` (scenes whose table would pass
-        TABLE_MAX_BYTES) no table, only the band."""
-        n_px = self.n * self.h * self.w
-        all_px = torch.arange(n_px, device=self.labels.device)
-        rows, t0, t1 = [], [], []
-        for i in range(0, n_px, 1 << 16):
-            px = all_px[i : i + (1 << 16)]
-            o, d = self.rays(px)
-            a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
-            if full:
+        if grid is not None and n * h * w * (10 + 2 * runs) * 4 > TABLE_MAX_BYTES:
+            self._bands_only(scene, grid, runs)
+        elif grid is not None:
+            all_px = torch.arange(n * h * w, device=device)
+            rows = []
+            for i in range(0, len(all_px), 1 << 16):
+                px = all_px[i : i + (1 << 16)]
+                o, d = self.rays(px)
+                a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
                 rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
-            else:
-                t0.append(a)
-                t1.append(b)
-        if not full:
-            return None, (torch.cat(t0), torch.cat(t1))
-        table = torch.cat(rows)
-        return table, (table[:, 6 : 6 + runs], table[:, 6 + runs : 6 + 2 * runs])
+            self.table = torch.cat(rows)
+            self.runs = runs
+            self.band = self.table[:, 6 : 6 + runs], self.table[:, 6 + runs : 6 + 2 * runs]
+
+    def _bands_only(self, scene: Scene, grid: OccupancyGrid, runs: int) -> None:
+        """The grid band alone (scenes whose full table would pass TABLE_MAX_BYTES)."""
+        all_px = torch.arange(self.n * self.h * self.w, device=self.labels.device)
+        t0, t1 = [], []
+        for i in range(0, len(all_px), 1 << 16):
+            o, d = self.rays(all_px[i : i + (1 << 16)])
+            a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
+            t0.append(a)
+            t1.append(b)
+        self.band = torch.cat(t0), torch.cat(t1)
 
     def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
         """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""

@@ -40,7 +40,6 @@ from .base import TrainStats
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig, VolumetricRenderer, scene_bounds, scene_points
-from .scene_memo import SCENE_MEMO
 from .trainer import TrainingData, train_steps
 
 
@@ -107,11 +106,10 @@ class VolumetricField(VolumetricRenderer):
 
     @classmethod
     def create(cls, scene: Scene, config: VolumetricConfig, device: torch.device, seed: int) -> "VolumetricField":
-        points = SCENE_MEMO.get(scene, "points", lambda: scene_points(scene, scene.train_ids))
+        points = scene_points(scene, scene.train_ids)
         grid = None
         if config.depth_guided and points is not None:
-            key = ("grid", config.grid_resolution, config.grid_dilation)
-            grid = SCENE_MEMO.get(scene, key, lambda: OccupancyGrid.from_points(points, config.grid_resolution, config.grid_dilation))
+            grid = OccupancyGrid.from_points(points, config.grid_resolution, config.grid_dilation)
         elif config.depth_guided:
             warnings.warn(
                 f"scene '{scene.name}' has no sensor depth: depth-guided sampling falls back to "

@@ -54,20 +54,3 @@ def test_batches_from_the_table_equal_the_per_step_path(field_and_scene, monkeyp
         for name in ("origins", "dirs", "rgb", "labels", "depth"):
             assert torch.equal(getattr(a, name), getattr(b, name)), name
         assert torch.equal(a.band[0], b.band[0]) and torch.equal(a.band[1], b.band[1])
-
-
-def test_grid_and_table_are_built_once_per_scene(tiny_scene_dir):
-    # Every round of a run creates a field on the same scene: the grid and the ray table are
-    # shared (scene_memo), and a scene loaded again gets its own, equal ones.
-    cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
-    scene = load_scene("replica", tiny_scene_dir)
-    labels = scene.labels[scene.train_ids]
-    a, b = (SemanticNeRF.create(scene, cfg, CPU, seed=s) for s in (0, 1))
-    assert a.grid is b.grid
-    da, db = a.prepare_training(scene, labels), b.prepare_training(scene, labels)
-    assert da.table is db.table
-    again = load_scene("replica", tiny_scene_dir)
-    c = SemanticNeRF.create(again, cfg, CPU, seed=0)
-    dc = c.prepare_training(again, again.labels[again.train_ids])
-    assert c.grid is not a.grid and dc.table is not da.table
-    assert torch.equal(c.grid.occupied, a.grid.occupied) and torch.equal(dc.table, da.table)
