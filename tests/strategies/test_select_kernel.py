@@ -11,28 +11,7 @@ from semal_plugin.strategies.coreset import CoreSetStrategy
 from semal_plugin.strategies.greedy import GreedySpace, farthest_first
 from semal_plugin.strategies.maxmin import MaxMinStrategy, maxmin_terms
 from semal_plugin.tools.bench_select import synthetic_pool
-
-
-def _follows_plain_greedy(u, blocks, centres, candidates, picks, rtol=1e-5) -> int:
-    blocks = [np.asarray(b, dtype=np.float64) for b in blocks]
-
-    def dp_to(j):
-        d = sum(np.linalg.norm(b[candidates] - b[j], axis=1) for b in blocks)
-        return d if u is None else d + 0.5 * (u[candidates] + u[j])
-
-    pos = {int(c): i for i, c in enumerate(candidates)}
-    D = np.full(len(candidates), np.inf)
-    for c in centres:
-        D = np.minimum(D, dp_to(c))
-    exact = 0
-    for p in picks:
-        i = pos[int(p)]
-        top = D.max()
-        assert D[i] >= top - rtol * max(1.0, abs(top))
-        exact += int(i == int(np.argmax(D)))
-        D = np.minimum(D, dp_to(int(p)))
-        D[i] = -np.inf
-    return exact
+from test_strategies import assert_greedy_path
 
 
 @pytest.mark.parametrize("strategy", ["maxmin", "coreset"])
@@ -46,7 +25,8 @@ def test_lazy_kernel_follows_the_plain_greedy_on_a_bench_shaped_pool(strategy):
         picks = CoreSetStrategy().select(pool, k, np.random.default_rng(0))
         u, blocks = None, [pool.features]
     assert len(np.unique(picks)) == k and not pool.labelled[picks].any()
-    exact = _follows_plain_greedy(u, blocks, np.flatnonzero(pool.labelled), pool.unlabelled_ids(), picks)
+    blocks = [np.asarray(b, dtype=np.float64) for b in blocks]
+    exact = assert_greedy_path(u, blocks, np.flatnonzero(pool.labelled), pool.unlabelled_ids(), picks)
     assert exact >= k - 3  # only float32 near-ties may differ from the float64 argmax
 
 
