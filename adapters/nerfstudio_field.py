@@ -27,12 +27,11 @@ distance in its frame, and our camera-z depth is that distance / (s |d|) for our
 
 LPIPS: nerfstudio's models build torchmetrics' LPIPS, whose AlexNet weights are downloaded at first
 use. It is an image metric of nerfstudio's evaluation, which this adapter never runs, so the model
-is built with that metric left out (`without_lpips`).
+is built with that metric left out (adapters/nerfstudio_model.py, `without_lpips`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import io
 import time
@@ -41,7 +40,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 
 from semal_plugin.atomic import atomic_write_bytes
 from semal_plugin.errors import InputError
@@ -49,6 +47,8 @@ from semal_plugin.field import FieldConfig, FieldModel, RenderOutput, TrainStats
 from semal_plugin.field.checkpoint import config_from_dict
 from semal_plugin.geometry.rays import pixel_rays_torch
 from semal_plugin.scene import Scene
+
+from .nerfstudio_model import ConfigLoader, build_model, load_output, ns_model_config, read_trainer_config, require_nerfstudio
 
 FORMAT = "semal_plugin.nerfstudio/1"
 IGNORE = -100  # torch's CrossEntropyLoss ignore_index, which nerfstudio's semantic loss keeps
@@ -80,106 +80,6 @@ class NerfstudioConfig(FieldConfig):
     num_nerf_samples_per_ray: int = 48
     render_chunk_rays: int = 1 << 16
     """rays per forward pass when rendering (semantic-nerfw's eval_num_rays_per_chunk)"""
-
-
-def require_nerfstudio() -> None:
-    try:
-        import nerfstudio  # noqa: F401
-    except ImportError:
-        raise InputError(
-            "model 'nerfstudio' needs nerfstudio, which is not installed: bash scripts/setup.sh --with-nerfstudio "
-            "(or pip install 'semal-plugin[nerfstudio]')"
-        ) from None
-
-
-class _LeftOut(nn.Module):
-    """Stands in for torchmetrics' LPIPS (module docstring): no weights, and it says so if used."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__()
-
-    def forward(self, *args, **kwargs):
-        raise RuntimeError("LPIPS was left out of this model by semal-plugin (its weights would be downloaded)")
-
-
-@contextlib.contextmanager
-def without_lpips():
-    """nerfstudio models built inside this block get `_LeftOut` instead of LPIPS (they import the
-    class from torchmetrics when they build their metrics)."""
-    import torchmetrics.image.lpip as lpip
-
-    real = lpip.LearnedPerceptualImagePatchSimilarity
-    lpip.LearnedPerceptualImagePatchSimilarity = _LeftOut
-    try:
-        yield
-    finally:
-        lpip.LearnedPerceptualImagePatchSimilarity = real
-
-
-def checkpoint_globals() -> list:
-    """What torch.load(weights_only=True) must be allowed beyond tensors to read nerfstudio's
-    checkpoints: a learning-rate scheduler's state holds numpy float64 scalars, nothing else does."""
-    from numpy.dtypes import Float64DType
-
-    core = np._core if hasattr(np, "_core") else np.core  # numpy 2 renamed the package
-    return [core.multiarray.scalar, np.dtype, Float64DType]
-
-
-def _ns_model_config(cfg: NerfstudioConfig):
-    from semal_plugin.nerfstudio_plugin import SizedSemanticNerfWModelConfig
-
-    proposal = dict(num_levels=cfg.proposal_num_levels, log2_hashmap_size=cfg.proposal_log2_hashmap_size,
-                    hidden_dim=cfg.proposal_hidden_dim)
-    return SizedSemanticNerfWModelConfig(
-        proposal_net_args_list=[proposal | {"max_res": r} for r in cfg.proposal_max_res],
-        num_proposal_iterations=len(cfg.num_proposal_samples_per_ray),
-        semantic_loss_weight=cfg.semantic_loss_weight,
-        num_levels=cfg.num_levels,
-        max_res=cfg.max_res,
-        log2_hashmap_size=cfg.log2_hashmap_size,
-        num_proposal_samples_per_ray=tuple(cfg.num_proposal_samples_per_ray),
-        num_nerf_samples_per_ray=cfg.num_nerf_samples_per_ray,
-        eval_num_rays_per_chunk=cfg.render_chunk_rays,
-    )
-
-
-def _build_model(model_config, classes: list[str], num_train_data: int, seed: int):
-    """A SemanticNerfWModel (or the model `model_config` names) on the CPU, weights from `seed`."""
-    from nerfstudio.data.dataparsers.base_dataparser import Semantics
-    from nerfstudio.data.scene_box import SceneBox
-
-    from semal_plugin.nerfstudio_plugin import class_colours
-
-    semantics = Semantics(filenames=[], classes=list(classes), colors=class_colours(len(classes)))
-    box = SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
-    with without_lpips(), torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        return model_config.setup(scene_box=box, num_train_data=num_train_data, metadata={"semantics": semantics})
-
-
-class _ConfigLoader:
-    """nerfstudio writes configs as YAML with Python tags; the model config in our checkpoints comes
-    back through a loader that constructs only nerfstudio's, semal_plugin's, pathlib's and
-    torch.optim's names (a checkpoint is data, read with weights_only)."""
-
-    ALLOWED = ("nerfstudio.", "semal_plugin.", "pathlib.", "torch.optim.")
-
-    @classmethod
-    def load(cls, text: str):
-        import yaml
-
-        class Loader(yaml.UnsafeLoader):
-            def find_python_name(self, name, mark):
-                if not name.startswith(cls.ALLOWED):
-                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio config name", mark)
-                return super().find_python_name(name, mark)
-
-            def find_python_module(self, name, mark):
-                if not name.startswith(cls.ALLOWED):
-                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio module", mark)
-                return super().find_python_module(name, mark)
-
-        return yaml.load(text, Loader=Loader)
 
 
 class NerfstudioField(FieldModel):
@@ -248,17 +148,18 @@ class NerfstudioField(FieldModel):
         """An ns-train output is loaded once here, so that its every problem (data, checkpoint,
         classes) is known before a run writes anything; `create` loads it again."""
         if config.nerfstudio_config:
-            load_output(Path(config.nerfstudio_config), scene, config, torch.device("cpu"), 0)
+            load_output(Path(config.nerfstudio_config), scene)
 
     @classmethod
     def create(cls, scene: Scene, config: NerfstudioConfig, device: torch.device, seed: int) -> "NerfstudioField":
         cls.check_config(config)
         if config.nerfstudio_config:
-            return load_output(Path(config.nerfstudio_config), scene, config, torch.device(device), seed)
+            out = load_output(Path(config.nerfstudio_config), scene)
+            return cls(out.model, config, out.classes, out.keep, out.transform, out.scale, scene.near, scene.far, device, seed, out.step)
         from semal_plugin.nerfstudio_plugin import nerfstudio_frame
 
         transform, scale = nerfstudio_frame(scene)
-        ns_config = _ns_model_config(config)
+        ns_config = ns_model_config(config)
         # Distances in the model's frame: near at the nearest z, far past the farthest image corner.
         w, h = scene.image_size
         K = scene.intrinsics[scene.train_ids]
@@ -266,7 +167,7 @@ class NerfstudioField(FieldModel):
         tan_y = np.maximum(K[:, 1, 2], h - K[:, 1, 2]) / K[:, 1, 1]
         corner = np.sqrt(1 + tan_x**2 + tan_y**2).max()  # |d| of the farthest corner's unit-z direction
         ns_config = dataclasses.replace(ns_config, near_plane=scene.near * scale, far_plane=scene.far * scale * float(corner))
-        model = _build_model(ns_config, scene.class_names, len(scene.train_ids), seed)
+        model = build_model(ns_config, scene.class_names, len(scene.train_ids), seed)
         return cls(model, config, scene.class_names, scene.num_classes, transform, scale, scene.near, scene.far, device, seed)
 
     # ----- rays ----------------------------------------------------------------------------------
@@ -418,7 +319,7 @@ class NerfstudioField(FieldModel):
             raise InputError(f"{path}: not a readable field checkpoint ({e})") from None
         if not isinstance(state, dict) or state.get("format") != FORMAT:
             raise InputError(f"{path}: not a 'nerfstudio' checkpoint")
-        model = _build_model(_ConfigLoader.load(state["model_config"]), state["classes"], state["num_train_data"], state["seed"])
+        model = build_model(ConfigLoader.load(state["model_config"]), state["classes"], state["num_train_data"], state["seed"])
         model.load_state_dict(state["model"])
         cfg = config_from_dict(NerfstudioConfig, state["config"])
         field = cls(model, cfg, state["classes"], state["keep"], state["transform"].numpy(), state["scale"],
@@ -450,88 +351,3 @@ class _TrainingFrames:
         return o, d, frame
 
 
-# ----- ns-train outputs ------------------------------------------------------------------------
-
-
-def read_trainer_config(path: Path):
-    """The TrainerConfig of an ns-train output, checked to be a semantic model with a checkpoint."""
-    from nerfstudio.engine.trainer import TrainerConfig
-    from nerfstudio.models.semantic_nerfw import SemanticNerfWModelConfig
-
-    if not path.is_file():
-        raise InputError(f"{path}: file not found (--model-config.nerfstudio-config names an ns-train output's config.yml)")
-    import yaml
-
-    try:
-        # As nerfstudio's eval_setup reads it: the output's dataparser may come from any plugin.
-        config = yaml.load(path.read_text(), Loader=yaml.Loader)
-    except Exception as e:  # noqa: BLE001 - yaml's and the tags' own errors
-        raise InputError(f"{path}: not a nerfstudio output's config.yml ({type(e).__name__}: {str(e).splitlines()[0]})") from None
-    if not isinstance(config, TrainerConfig):
-        raise InputError(f"{path}: not a nerfstudio output's config.yml (it holds no TrainerConfig)")
-    model = config.pipeline.model
-    if not isinstance(model, SemanticNerfWModelConfig):
-        raise InputError(f"{path}: model '{config.method_name}' ({type(model).__name__}) has no semantic head: train one with ns-train semantic-nerfw")
-    if not checkpoints(path, config):
-        raise InputError(f"{path}: no checkpoint in {path.parent / config.relative_model_dir} (step-*.ckpt)")
-    return config
-
-
-def checkpoints(path: Path, config) -> list[Path]:
-    """An output's checkpoints, oldest first; they lie beside its config.yml wherever it was moved."""
-    return sorted((path.parent / config.relative_model_dir).glob("step-*.ckpt"))
-
-
-def load_output(path: Path, scene: Scene, config: NerfstudioConfig, device: torch.device, seed: int) -> NerfstudioField:
-    """The semantic model of an ns-train output, as nerfstudio's eval_setup loads it (its dataparser
-    on its data builds the model; the latest checkpoint fills it), as a field of `scene`."""
-    import pickle
-
-    from nerfstudio.configs.method_configs import all_methods
-
-    trainer = read_trainer_config(path)
-    if trainer.method_name in all_methods:
-        trainer.pipeline.datamanager._target = all_methods[trainer.method_name].pipeline.datamanager._target
-    try:
-        with without_lpips():
-            pipeline = trainer.pipeline.setup(device="cpu", test_mode="inference")
-    except InputError as e:
-        raise InputError(f"{path}: its data cannot be read ({e})") from None
-    except (OSError, AssertionError, ValueError) as e:
-        raise InputError(f"{path}: its data cannot be read ({type(e).__name__}: {e})") from None
-    ckpt = checkpoints(path, trainer)[-1]
-    try:
-        with torch.serialization.safe_globals(checkpoint_globals()):
-            loaded = torch.load(ckpt, map_location="cpu", weights_only=True)
-        pipe_state = loaded["pipeline"]
-        step = int(loaded["step"])
-    except (OSError, RuntimeError, EOFError, KeyError, TypeError, pickle.UnpicklingError) as e:
-        raise InputError(f"{ckpt}: not a readable nerfstudio checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
-    model = pipeline.model
-    state = {k.removeprefix("_model.").removeprefix("module."): v for k, v in pipe_state.items() if k.startswith("_model.")}
-    model.update_to_step(step)
-    try:
-        result = model.load_state_dict(state, strict=False)
-    except RuntimeError as e:
-        raise InputError(f"{ckpt}: does not match the model of {path.name} ({str(e).splitlines()[-1].strip()})") from None
-    if result.missing_keys:
-        raise InputError(f"{ckpt}: does not match the model of {path.name} (it lacks {len(result.missing_keys)} of its tensors, e.g. {result.missing_keys[0]})")
-    classes = list(model.semantics.classes)
-    keep = scene_columns(classes, scene, path)
-    outputs = pipeline.datamanager.train_dataparser_outputs
-    return NerfstudioField(model, config, classes, keep, outputs.dataparser_transform.double().numpy(),
-                           float(outputs.dataparser_scale), scene.near, scene.far, device, seed, step)
-
-
-def scene_columns(classes: list[str], scene: Scene, path: Path) -> int:
-    """How many of the model's logits are the scene's classes: all, or all but semal-data's trailing
-    `unlabelled`; other classes are one InputError."""
-    from semal_plugin.nerfstudio_plugin import UNLABELLED
-
-    keep = len(classes) - 1 if classes[-1:] == [UNLABELLED] and classes[:-1] == scene.class_names else len(classes)
-    if classes[:keep] != scene.class_names:
-        raise InputError(
-            f"{path}: the model's {len(classes)} classes ({', '.join(classes[:3])}, ...) are not the scene's "
-            f"{scene.num_classes} ({', '.join(scene.class_names[:3])}, ...)"
-        )
-    return keep
