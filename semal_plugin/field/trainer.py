@@ -25,8 +25,7 @@ if TYPE_CHECKING:
     from .volumetric import VolumetricField
 
 
-# The per-pixel ray table of depth-guided training (TrainingData) is built up to this size; larger
-# scenes keep only the grid bands per pixel and compute each step's rays.
+# The per-pixel ray table of depth-guided training (TrainingData) is built up to this size.
 TABLE_MAX_BYTES = 1 << 30
 
 
@@ -43,7 +42,11 @@ class Batch:
 class TrainingData:
     """The training frames on the device, and the ray samplers over them."""
 
-    def __init__(self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None, runs: int):
+    MARCH_AHEAD = 32  # steps whose rays are marched together where there is no table
+
+    def __init__(
+        self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None, runs: int, rays_to_draw: int
+    ):
         ids = scene.train_ids
         n, h, w = labels.shape
         if n != len(ids) or (w, h) != scene.image_size:
@@ -65,35 +68,25 @@ class TrainingData:
         self.class_counts = counts[counts > 0]
         starts = torch.cumsum(counts, 0) - counts
         self.class_starts = starts[counts > 0]
-        # Depth-guided sampling: the grid band of every training pixel, found once per fit. The
-        # pixel's ray, colour and sensor depth go into the same per-pixel table, so that a step
-        # draws its rays with one gather instead of recomputing them (tens of small kernels a step).
-        self.band = None
+        # Depth-guided sampling needs each ray's grid band (a march through the occupancy grid).
+        # Where a fit draws at least as many rays as the frames have pixels (the built-in room:
+        # 1.5M rays, 0.6M pixels), every pixel's ray, band, colour and depth go into one table
+        # once, so that a step draws its rays with one gather instead of tens of small kernels.
+        # Larger scenes (the paper's 180 frames at 320x240: 13.8M pixels) march each step's rays
+        # instead: marching every pixel would cost more than the whole fit needs.
+        self.grid, self.near, self.far, self.runs = grid, scene.near, scene.far, runs
         self.table = None
-        if grid is not None and n * h * w * (10 + 2 * runs) * 4 > TABLE_MAX_BYTES:
-            self._bands_only(scene, grid, runs)
-        elif grid is not None:
-            all_px = torch.arange(n * h * w, device=device)
+        self._ahead: list = []  # marched steps not handed out yet (no table)
+        pixels = n * h * w
+        if grid is not None and pixels <= rays_to_draw and pixels * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES:
+            all_px = torch.arange(pixels, device=device)
             rows = []
-            for i in range(0, len(all_px), 1 << 16):
+            for i in range(0, pixels, 1 << 16):
                 px = all_px[i : i + (1 << 16)]
                 o, d = self.rays(px)
                 a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
                 rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
             self.table = torch.cat(rows)
-            self.runs = runs
-            self.band = self.table[:, 6 : 6 + runs], self.table[:, 6 + runs : 6 + 2 * runs]
-
-    def _bands_only(self, scene: Scene, grid: OccupancyGrid, runs: int) -> None:
-        """The grid band alone (scenes whose full table would pass TABLE_MAX_BYTES)."""
-        all_px = torch.arange(self.n * self.h * self.w, device=self.labels.device)
-        t0, t1 = [], []
-        for i in range(0, len(all_px), 1 << 16):
-            o, d = self.rays(all_px[i : i + (1 << 16)])
-            a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
-            t0.append(a)
-            t1.append(b)
-        self.band = torch.cat(t0), torch.cat(t1)
 
     def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
         """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
@@ -108,7 +101,8 @@ class TrainingData:
         pix = flat % (self.h * self.w)
         return pixel_rays_torch(self.K[f], self.c2w[f], pix % self.w, pix // self.w)
 
-    def sample(self, cfg: VolumetricConfig, gen: torch.Generator) -> Batch:
+    def pixels(self, cfg: VolumetricConfig, gen: torch.Generator) -> torch.Tensor:
+        """One step's flat pixel indices: rays from any pixel, then rays from labelled ones."""
         dev = self.labels.device
         r = cfg.rays_per_step
         n_lab = int(round(cfg.labelled_ray_fraction * r)) if len(self.labelled) else 0
@@ -129,7 +123,11 @@ class TrainingData:
             else:
                 pos = torch.randint(len(self.labelled), (n_lab,), generator=gen, device=dev)
             flat = torch.cat([flat, self.labelled[pos]])
+        return flat
+
+    def sample(self, cfg: VolumetricConfig, gen: torch.Generator) -> Batch:
         if self.table is not None:
+            flat = self.pixels(cfg, gen)
             row = self.table.index_select(0, flat)  # one gather: ray, band, colour, depth
             k = self.runs
             o, d, t0, t1, rgb, depth = (
@@ -137,9 +135,22 @@ class TrainingData:
             )
             depth = depth[:, 0] if self.depths is not None else None
             return Batch(o, d, rgb, self.labels[flat], depth, (t0, t1))
-        o, d = self.rays(flat)
+        if self.grid is None:
+            flat = self.pixels(cfg, gen)
+            return self._batch(flat, *self.rays(flat), None)
+        if not self._ahead:
+            # The march costs per pass, not per ray: march the rays of MARCH_AHEAD steps at once
+            # (their pixels drawn now, in order) and hand them out one step at a time.
+            flats = [self.pixels(cfg, gen) for _ in range(self.MARCH_AHEAD)]
+            o, d = self.rays(torch.cat(flats))
+            t0, t1, _ = self.grid.bands(o, d, self.near, self.far, self.runs)
+            sizes = [len(f) for f in flats]
+            self._ahead = list(zip(flats, *(x.split(sizes) for x in (o, d, t0, t1))))[::-1]
+        flat, o, d, t0, t1 = self._ahead.pop()
+        return self._batch(flat, o, d, (t0, t1))
+
+    def _batch(self, flat: torch.Tensor, o: torch.Tensor, d: torch.Tensor, band) -> Batch:
         depth = self.depths[flat] if self.depths is not None else None
-        band = (self.band[0][flat], self.band[1][flat]) if self.band is not None else None
         return Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth, band)
 
 

@@ -133,7 +133,8 @@ class VolumetricField(VolumetricRenderer):
     def prepare_training(self, scene: Scene, labels: np.ndarray) -> TrainingData:
         """The training frames on the device (and their grid bands): fit's setup, split out so that
         `bench train` can time the steps alone."""
-        return TrainingData(scene, np.asarray(labels), self._device, self.grid, self.config.grid_runs)
+        rays = self.config.steps * self.config.rays_per_step
+        return TrainingData(scene, np.asarray(labels), self._device, self.grid, self.config.grid_runs, rays)
 
     def train_steps(self, data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
         return train_steps(self, data, steps, progress)

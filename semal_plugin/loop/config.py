@@ -39,6 +39,8 @@ class RunConfig:
     """scene directory; for synthetic, default: the cached built-in room of --scene-seed"""
     scene_seed: int = 0
     """which built-in synthetic room (only for --data synthetic without --data-path)"""
+    scene_frames: int | None = None
+    """frames on the built-in room's camera loop, every 5th a training frame as in Replica's split (default 150 = 30 training frames; 900 = the paper's 180)"""
     scene_void: bool = False
     """the built-in room as a real capture looks: unannotated surfaces and sensor-depth holes are void (README, "Void")"""
     granularity: Granularity = "superpixel"
@@ -54,6 +56,8 @@ class RunConfig:
     device: str = "auto"
     superpixels: int = 300
     """SEEDS superpixels per training image (paper Sec. IV-C)"""
+    eval_stride: int = 1
+    """evaluate every n-th held-out test frame (1 = all of them, the paper's protocol; README, "Rounds at the paper's scale")"""
     pixels_per_region: int | None = 32
     """pixels rendered per region when scoring (seeded subset); None scores every pixel"""
     progress: bool = True
@@ -85,6 +89,8 @@ class RunConfig:
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise InputError(f"--{name.replace('_', '-')} must lie in (0, 1], got {v}")
+        if self.eval_stride < 1:
+            raise InputError(f"--eval-stride must be at least 1 (every test frame), got {self.eval_stride}")
         if self.pixels_per_region is not None and self.pixels_per_region < 1:
             raise InputError(f"--pixels-per-region must be positive, got {self.pixels_per_region}")
         if self.superpixels < 1:
@@ -94,6 +100,10 @@ class RunConfig:
                 raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {getattr(self, name)}")
         if self.output == Path("."):
             raise InputError("--output must name a run directory, not the current directory")
+        if self.scene_frames is not None and self.scene_frames < 5:
+            raise InputError(f"--scene-frames must be at least 5 (one training and one test frame), got {self.scene_frames}")
+        if self.scene_frames is not None and (self.data != "synthetic" or self.data_path is not None):
+            raise InputError("--scene-frames applies to the built-in room (--data synthetic without --data-path)")
         if self.scene_void and self.data != "synthetic":
             raise InputError(f"--scene-void applies to the built-in room (--data synthetic), not {self.data}")
         if self.classes is not None and self.data not in ("replica", "nerfstudio"):
@@ -129,6 +139,8 @@ def working_scene(config: RunConfig):
     options = {} if config.classes is None else {"classes_file": Path(config.classes)}
     if config.scene_void:
         options["void"] = True
+    if config.scene_frames is not None:
+        options["num_frames"] = config.scene_frames
     if config.oracle == "person" and config.data in ("replica", "nerfstudio"):
         options["labels_optional"] = True  # a person labels the scene: it may have no labels yet
     scene = load_scene(config.data, config.data_path, seed=config.scene_seed, **options)

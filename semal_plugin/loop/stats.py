@@ -52,8 +52,10 @@ def sample_region_pixels(regions_maps: np.ndarray, num_regions: int, per_region:
     if per_region is None:
         keep = np.arange(flat.shape[0])
     else:
-        # Sort pixels by (region, random key) and keep the first `per_region` of each region.
-        order = np.lexsort((rng.random(flat.shape[0]), flat))
+        # Sort pixels by (region, random key) and keep the first `per_region` of each region. One
+        # float key, region + u with u in [0, 1), orders as the pair does and sorts ~3.5x faster
+        # than lexsort on the pair (13.8M pixels at the paper's scale: 1.8 s against 6.7 s).
+        order = np.argsort(flat + rng.random(flat.shape[0]))
         sorted_regions = flat[order]
         starts = np.searchsorted(sorted_regions, np.arange(num_regions))
         rank = np.arange(flat.shape[0]) - starts[sorted_regions]

@@ -83,13 +83,17 @@ def run(config) -> dict:
         t0 = time.perf_counter()
         run_loop(dataclasses.replace(config, output=out, progress=False))
         seconds = time.perf_counter() - t0
-        rounds = RunDir(out).read_metrics()["rounds"]
+        metrics = RunDir(out).read_metrics()
+        rounds = metrics["rounds"]
     return {
         "model": config.model,
         **machine_info(device),
         "precision": "bf16" if use_bf16(getattr(config.model_config, "mixed_precision", "off"), device) else "fp32",
         "strategy": config.strategy,
         "preset": config.preset,
+        "train_frames": metrics["dataset"]["frames"]["train"],
+        "image_size": "x".join(map(str, metrics["dataset"]["image_size"])),
+        "regions": metrics["dataset"]["num_regions"],
         "rounds": len(rounds),
         "seconds": seconds,
         "peak_rss_mb": peak_rss_mb(),
@@ -97,4 +101,6 @@ def run(config) -> dict:
         "labelled_fraction": [round(r["labelled_fraction"], 4) for r in rounds],
         "train_seconds": [round(r["train_seconds"], 1) for r in rounds],
         "score_seconds": [round(r["score_seconds"], 2) for r in rounds],
+        "select_seconds": [round(r["select_seconds"], 3) for r in rounds],
+        "eval_seconds": [round(r.get("eval_seconds", 0.0), 2) for r in rounds],
     }

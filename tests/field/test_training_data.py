@@ -48,9 +48,9 @@ def test_batches_from_the_table_equal_the_per_step_path(field_and_scene, monkeyp
     labels = scene.labels[scene.train_ids]
     with_table = field.prepare_training(scene, labels)
     monkeypatch.setattr(trainer, "TABLE_MAX_BYTES", 0)  # a scene too large for the table
-    bands_only = field.prepare_training(scene, labels)
-    assert with_table.table is not None and bands_only.table is None and bands_only.band is not None
-    for a, b in zip(_batches(with_table, cfg), _batches(bands_only, cfg)):
+    per_step = field.prepare_training(scene, labels)
+    assert with_table.table is not None and per_step.table is None
+    for a, b in zip(_batches(with_table, cfg), _batches(per_step, cfg)):
         for name in ("origins", "dirs", "rgb", "labels", "depth"):
             assert torch.equal(getattr(a, name), getattr(b, name)), name
         assert torch.equal(a.band[0], b.band[0]) and torch.equal(a.band[1], b.band[1])

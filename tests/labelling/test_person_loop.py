@@ -14,7 +14,7 @@ from semal_plugin.labelling.server import start_in_thread
 from semal_plugin.labelling.session import open_labelling
 from semal_plugin.loop.oracle import NOT_LABELLED
 
-TIMINGS = ("train_seconds", "score_seconds", "select_seconds")
+TIMINGS = ("train_seconds", "eval_seconds", "score_seconds", "select_seconds")
 
 
 def test_a_person_labelling_as_the_ground_truth_gives_the_ground_truth_run(tiny_scene_dir, tmp_path, capsys):
