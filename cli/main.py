@@ -91,6 +91,8 @@ class BenchTrain:
     data: DataKind = "synthetic"
     data_path: Path | None = None
     """the scene to train on, at the model's working width (default: the built-in room)"""
+    scene_frames: int | None = None
+    """frames of the built-in room (as `run --scene-frames`; 900 = the paper's 180 training frames)"""
     device: str = "auto"
     json: bool = False
 
@@ -106,6 +108,8 @@ class BenchRender:
     data: DataKind = "synthetic"
     data_path: Path | None = None
     """the scene whose test frames are rendered, at the model's working width (default: the built-in room)"""
+    scene_frames: int | None = None
+    """frames of the built-in room (as `run --scene-frames`)"""
     device: str = "auto"
     json: bool = False
 
@@ -283,7 +287,9 @@ def _bench_scene(cmd):
     """The scene a bench command names, as `run` would load it for that model config."""
     from semal_plugin.loop.config import working_scene
 
-    return working_scene(RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path))
+    config = RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path, scene_frames=cmd.scene_frames)
+    config.resolved().validate()
+    return working_scene(config.resolved())
 
 
 def handle(cmd, argv: list[str]) -> int:

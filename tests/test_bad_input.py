@@ -356,6 +356,7 @@ CASES = [
     Case("export-round-missing", _on_run(lambda r: None, "export", "--run", "RUN", "--round", "7"), "rounds with a selection are 0"),
     # sweeps: every name and value checked before anything is trained or written
     Case("compare-misspelled", _compare("--strategies", "random", "maxmn"), "unknown strategy 'maxmn'"),
+    Case("bench-train-scene-frames-2", lambda c: (["bench", "train", "--scene-frames", "2"], None), "--scene-frames must be at least 5"),
     Case("bench-train-data-without-path", lambda c: (["bench", "train", "--data", "replica"], None), "--data replica needs a path"),
     Case("bench-render-scene-missing", lambda c: (["bench", "render", "--data", "replica", "--data-path", c.tmp / "nope"], None), "nope: directory not found"),
     Case("compare-no-strategies", _compare("--strategies"), "--strategies needs at least one value"),
