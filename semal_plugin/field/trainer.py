@@ -72,8 +72,8 @@ class TrainingData:
         # Where a fit draws at least as many rays as the frames have pixels (the built-in room:
         # 1.5M rays, 0.6M pixels), every pixel's ray, band, colour and depth go into one table
         # once, so that a step draws its rays with one gather instead of tens of small kernels.
-        # Larger scenes (the paper's 180 frames at 320x240: 13.8M pixels) march each step's rays
-        # instead: marching every pixel would cost more than the whole fit needs.
+        # Larger scenes (the paper's 180 frames at 320x240: 13.8M pixels) march only the rays they
+        # draw, MARCH_AHEAD steps at a time: marching every pixel would cost more than the fit.
         self.grid, self.near, self.far, self.runs = grid, scene.near, scene.far, runs
         self.table = None
         self._ahead: list = []  # marched steps not handed out yet (no table)
