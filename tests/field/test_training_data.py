@@ -50,7 +50,22 @@ def test_batches_from_the_table_equal_the_per_step_path(field_and_scene, monkeyp
     monkeypatch.setattr(trainer, "TABLE_MAX_BYTES", 0)  # a scene too large for the table
     per_step = field.prepare_training(scene, labels)
     assert with_table.table is not None and per_step.table is None
-    for a, b in zip(_batches(with_table, cfg), _batches(per_step, cfg)):
+    n = trainer.TrainingData.MARCH_AHEAD + 3  # across a block of steps marched together
+    for a, b in zip(_batches(with_table, cfg, n), _batches(per_step, cfg, n)):
         for name in ("origins", "dirs", "rgb", "labels", "depth"):
             assert torch.equal(getattr(a, name), getattr(b, name)), name
         assert torch.equal(a.band[0], b.band[0]) and torch.equal(a.band[1], b.band[1])
+
+
+def test_the_table_is_built_only_where_a_fit_draws_as_many_rays_as_there_are_pixels(field_and_scene):
+    field, scene = field_and_scene
+    labels = scene.labels[scene.train_ids]
+    pixels = labels.size
+    cfg = field.config
+    assert cfg.steps * cfg.rays_per_step >= pixels and field.prepare_training(scene, labels).table is not None
+    short = type(field).create(scene, dataclasses.replace(cfg, steps=pixels // cfg.rays_per_step - 1), CPU, seed=0)
+    data = short.prepare_training(scene, labels)
+    assert data.table is None
+    batch = data.sample(short.config, torch.Generator().manual_seed(0))
+    t0, t1, _ = short.grid.bands(batch.origins, batch.dirs, scene.near, scene.far, short.config.grid_runs)
+    assert torch.equal(batch.band[0], t0) and torch.equal(batch.band[1], t1)

@@ -57,3 +57,33 @@ def test_view_with_a_display_that_does_not_answer_gives_instructions(monkeypatch
     assert "DISPLAY=:97 is set, but no X server answers there" in display_problem()
     monkeypatch.delenv("DISPLAY")
     assert "DISPLAY and WAYLAND_DISPLAY are unset" in display_problem()
+
+
+def test_eval_stride_evaluates_every_nth_test_frame(tiny_scene_dir, tmp_path):
+    import torch
+
+    from semal_plugin.adapters.hash_grid import HashGridField
+    from semal_plugin.loop.config import working_scene
+    from semal_plugin.loop.metrics import evaluate
+    from semal_plugin.loop.rundir import RunDir
+
+    out = tmp_path / "run"
+    assert cli(*run_args(tiny_scene_dir, out, 1, "--eval-stride", "3")) == 0
+    metrics = strict_json(out / "metrics.json")
+    scene = working_scene(RunDir(out).read_config())
+    frames = scene.test_ids[::3]
+    assert len(frames) < len(scene.test_ids) and metrics["dataset"]["frames"]["test"] == len(frames)
+    field = HashGridField.load(RunDir(out).checkpoint(0), torch.device("cpu"))
+    row = metrics["rounds"][0]
+    assert row["miou"] == pytest.approx(evaluate(field, scene, frames)["miou"], abs=1e-12)
+    assert row["miou"] != pytest.approx(evaluate(field, scene, scene.test_ids)["miou"], abs=1e-9)
+    assert row["eval_seconds"] > 0
+
+
+def test_scene_frames_puts_that_many_frames_on_the_loop_with_replicas_split():
+    from semal_plugin.loop.config import RunConfig, working_scene
+
+    scene = working_scene(RunConfig(model="hash_grid", preset="tiny", scene_frames=20).resolved())
+    # Replica's split (semal_plugin.scene.replica): every 5th frame trains, the one 2 after it tests.
+    assert len(scene.train_ids) == 4 and len(scene.test_ids) == 4
+    assert scene.image_size == (80, 60)  # the tiny preset's working width, from the 320x240 room
