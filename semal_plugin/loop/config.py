@@ -112,6 +112,10 @@ class RunConfig:
             raise InputError(f"{self.classes}: --classes file not found")
         get_adapter(self.model).check_config(self.model_config)
 
+    def eval_frames(self, scene):
+        """The held-out frames a round is scored on: every eval_stride-th test frame."""
+        return scene.test_ids[:: self.eval_stride]
+
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         return {k: (str(v) if isinstance(v, Path) else v) for k, v in d.items()}

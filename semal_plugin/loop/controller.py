@@ -93,7 +93,7 @@ def dataset_summary(config: RunConfig, scene: Scene, regions: Regions) -> dict:
         "kind": config.data,
         "path": str(config.data_path) if config.data_path else None,
         "image_size": [w, h],
-        "frames": {"train": int(len(scene.train_ids)), "test": int(len(scene.test_ids[:: config.eval_stride]))},
+        "frames": {"train": int(len(scene.train_ids)), "test": int(len(config.eval_frames(scene)))},
         "num_classes": scene.num_classes,
         "class_names": scene.class_names,
         "num_regions": regions.num_regions,
@@ -220,7 +220,7 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None)
         row["train_seconds"] = time.perf_counter() - t0
         rd.save_field(field, k)
         t0 = time.perf_counter()
-        row.update(evaluate(field, scene, scene.test_ids[:: config.eval_stride]))
+        row.update(evaluate(field, scene, config.eval_frames(scene)))
         row["eval_seconds"] = time.perf_counter() - t0
         row["score_seconds"] = row["select_seconds"] = 0.0
         if k + 1 < config.rounds:
