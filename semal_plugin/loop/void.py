@@ -25,16 +25,13 @@ def void_estimate(centroids: np.ndarray, labelled: np.ndarray, void_share: np.nd
     out = np.zeros(len(labelled))
     if not known.any():
         return out
+    out[~known] = float(void_share[known].mean())  # the fallback: no centroid, or no labelled one
     out[known] = void_share[known]
     centroids = np.asarray(centroids, dtype=np.float64)
-    anchors = known & np.isfinite(centroids).all(1)
-    todo = ~known
-    located = todo & np.isfinite(centroids).all(1)
-    out[todo & ~located] = float(void_share[known].mean())
-    if anchors.any() and located.any():
+    located = np.isfinite(centroids).all(1)
+    anchors, targets = known & located, ~known & located
+    if anchors.any() and targets.any():
         kk = min(k, int(anchors.sum()))
-        _, nn = cKDTree(centroids[anchors]).query(centroids[located], k=kk)
-        out[located] = void_share[anchors][np.asarray(nn).reshape(int(located.sum()), kk)].mean(1)
-    elif located.any():
-        out[located] = float(void_share[known].mean())
+        _, nn = cKDTree(centroids[anchors]).query(centroids[targets], k=kk)
+        out[targets] = void_share[anchors][np.asarray(nn).reshape(int(targets.sum()), kk)].mean(1)
     return out
