@@ -77,11 +77,11 @@ class TrainingData:
         self.grid, self.near, self.far, self.runs = grid, scene.near, scene.far, runs
         self.table = None
         self._ahead: list = []  # marched steps not handed out yet (no table)
-        pixels = n * h * w
-        if grid is not None and pixels <= rays_to_draw and pixels * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES:
-            all_px = torch.arange(pixels, device=device)
+        n_pixels = n * h * w
+        if grid is not None and n_pixels <= rays_to_draw and n_pixels * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES:
+            all_px = torch.arange(n_pixels, device=device)
             rows = []
-            for i in range(0, pixels, 1 << 16):
+            for i in range(0, n_pixels, 1 << 16):
                 px = all_px[i : i + (1 << 16)]
                 o, d = self.rays(px)
                 a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
