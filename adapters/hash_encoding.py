@@ -117,6 +117,10 @@ class HashEncoding(nn.Module):
         w = wp[:, 0, :, None, None] * wp[:, 1, None, :, None] * wp[:, 2, None, None, :]
         return idx.view(self.num_levels, 8, -1), w.view(self.num_levels, 8, -1)  # -1: traced N stays dynamic
 
+    # Eager even inside torch.compile (VolumetricConfig.compile): the hash relies on int32 products
+    # wrapping mod 2^32, which compiled C++ (signed overflow) does not promise; compiled, the
+    # table's backward wrote out of bounds and crashed the process.
+    @torch.compiler.disable
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """[N, L*F] features, level-major (a transposed view: the linear layers that read it take
         it without a copy)."""

@@ -157,9 +157,12 @@ class SemanticNeRF(VolumetricField):
         # The product's default job: ~30 training frames at 160x120, well under a minute a round.
         # 6 samples a ray (8 before: the same round-0 mIoU over seeds 0-2, 0.556 against
         # 0.554, at 3/4 of the network evaluations; README, "How the CPU presets depart").
+        # Training chunks under torch.compile: fused element-wise kernels around the GEMMs, 1.3x
+        # the eager fp32 rate (README, "Measured on a 2-core CPU"); eager with a warning where
+        # this machine cannot compile. `tiny` stays eager: a test's few steps would not repay it.
         "fast": SemanticNeRFConfig(
             **_CPU, steps=1500, n_coarse=6, depth=4, width=64, rgb_width=32, semantic_width=32,
-            lr_decay_steps=1500, image_width=160,
+            lr_decay_steps=1500, image_width=160, compile=True,
         ),
         "paper": SemanticNeRFConfig(),
     }

@@ -36,6 +36,16 @@ if [[ ",$EXTRAS," == *",label,"* ]] && [ ! -x /usr/bin/chromium ]; then
   fi
 fi
 
+# torch.compile of the `fast` training step (README, "Measured on a 2-core CPU") needs a C++
+# compiler on the CPU; without one, training runs eager (slower) and says so.
+if ! command -v g++ >/dev/null && ! command -v c++ >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q g++ >/dev/null 2>&1 || { apt-get update -q >/dev/null && apt-get install -y -q g++ >/dev/null; }
+  else
+    echo "no C++ compiler: the fast presets will train eager, ~1.3x slower (Debian/Ubuntu: sudo apt-get install g++)" >&2
+  fi
+fi
+
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch first and pinned: on this CPU machine kind 2.13.0 is a local CPU wheel; an unpinned torch

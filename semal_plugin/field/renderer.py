@@ -61,7 +61,10 @@ class VolumetricConfig(FieldConfig):
     # gradients accumulated (the same loss and gradient). 0 = auto: 2^14 on the CPU (README,
     # "Measured on a 2-core CPU"), the whole batch on a GPU.
     train_chunk_samples: int = 0
-    compile: bool = False  # torch.compile the point network (silent fallback to eager)
+    # torch.compile each training chunk (field.trainer.chunk_loss) with static shapes: the same loss
+    # and gradients to float32 rounding, in fewer, fused kernels; eager, with a warning, where
+    # compilation fails. Rendering stays eager.
+    compile: bool = False
     # Gradients of the rendered and per-sample outputs below float32's normal range (2^-126) set
     # to 0 while training. Softmax cross-entropy underflows into such denormals once logits are
     # confident, and x86 kernels that touch them run many times slower (flush-to-zero is a
@@ -123,10 +126,27 @@ _FLT_MIN = float(torch.finfo(torch.float32).tiny)
 
 
 def flush_denormals(grad: torch.Tensor) -> torch.Tensor:
-    """grad with its float32 denormals (0 < |g| < 2^-126) set to 0 (a gradient hook)."""
+    """grad with its float32 denormals (0 < |g| < 2^-126) set to 0."""
     if grad.dtype != torch.float32:
         return grad
     return torch.where(grad.abs() < _FLT_MIN, torch.zeros((), dtype=grad.dtype, device=grad.device), grad)
+
+
+class FlushDenormalGrad(torch.autograd.Function):
+    """Identity whose backward flushes float32 denormal gradients to 0 (VolumetricConfig.
+    flush_denormal_grads); a Function rather than a tensor hook, so that torch.compile traces it."""
+
+    @staticmethod
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def setup_context(ctx, inputs, output) -> None:
+        pass
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        return flush_denormals(grad)
 
 
 def linear_flops(module: nn.Module) -> int:
@@ -199,7 +219,6 @@ class VolumetricRenderer(FieldModel):
         self.seed = int(seed)
         self._gen = torch.Generator(device=self._device)  # sampling noise: seeded, reproducible
         self._gen.manual_seed(self.seed)
-        self._compiled: dict[int, object] = {}
         self._bf16 = use_bf16(config.mixed_precision, self._device)
 
     @property
@@ -233,67 +252,68 @@ class VolumetricRenderer(FieldModel):
         c, f = self.config.n_coarse, self.config.n_fine
         return per(self.coarse, c) + (per(self.fine, c + f) if self.fine is not None else 0)
 
-    def _net(self, net: nn.Module):
-        """The network's forward, compiled when config.compile asks and compilation works."""
-        if not self.config.compile:
-            return net
-        key = id(net)
-        if key not in self._compiled:
-            try:
-                self._compiled[key] = torch.compile(net, dynamic=True)
-            except Exception:  # noqa: BLE001 - no compiler on this machine: eager it is
-                self._compiled[key] = net
-        return self._compiled[key]
+    def train_draws(self, n_rays: int) -> dict[str, torch.Tensor]:
+        """The random numbers a training pass over `n_rays` rays consumes, from the field's seeded
+        generator and in the order the passes use them: the coarse bins' offsets, the coarse
+        density noise, the fine quantiles, the fine density noise. With them drawn first, a
+        training chunk is a pure function of its tensors, which torch.compile can trace."""
+        cfg, g, dev = self.config, self._gen, self._device
+        out = {}
+        if cfg.n_coarse >= 2:
+            out["coarse_bins"] = torch.rand((n_rays, cfg.n_coarse), generator=g, device=dev)
+        if cfg.sigma_noise_std > 0:
+            out["coarse_noise"] = torch.randn((n_rays, cfg.n_coarse), generator=g, device=dev) * cfg.sigma_noise_std
+        if self.fine is not None:
+            out["fine_quantiles"] = torch.rand((n_rays, cfg.n_fine), generator=g, device=dev)
+            if cfg.sigma_noise_std > 0:
+                out["fine_noise"] = (
+                    torch.randn((n_rays, cfg.n_coarse + cfg.n_fine), generator=g, device=dev) * cfg.sigma_noise_std
+                )
+        return out
 
-    def _eval(self, net, t, origins, dirs, viewdirs, norms, train):
+    def _eval(self, net, t, origins, dirs, viewdirs, norms, train, noise):
         pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-        fn = self._net(net)
         with torch.autocast(self._device.type, dtype=torch.bfloat16, enabled=self._bf16):
-            try:
-                raw, rgb, logits = fn(pts, viewdirs)
-            except Exception:
-                if fn is net:
-                    raise
-                self._compiled[id(net)] = net  # compiled graph failed at run time: fall back silently
-                raw, rgb, logits = net(pts, viewdirs)
+            raw, rgb, logits = net(pts, viewdirs)
         # Density contiguous: networks often return a column of a wider output (a strided view),
         # which every per-sample kernel below would otherwise read element by element.
         raw, rgb, logits = raw.float().contiguous(), rgb.float(), logits.float()
-        if train and self.config.sigma_noise_std > 0:
-            raw = raw + torch.randn(raw.shape, generator=self._gen, device=raw.device) * self.config.sigma_noise_std
+        if noise is not None:
+            raw = raw + noise
         flush = train and self.config.flush_denormal_grads and torch.is_grad_enabled()
         if flush:
-            for v in (raw, rgb, logits):
-                if v.requires_grad:
-                    v.register_hook(flush_denormals)
+            raw, rgb, logits = (FlushDenormalGrad.apply(v) for v in (raw, rgb, logits))
         w = alpha_weights(activate_density(raw, self.config.density_activation), t, norms)
         out = {"t": t, "weights": w, "rgb": composite(w, rgb), "logits": composite(w, logits), "depth": render_depth(w, t)}
         if flush:
-            for k in ("rgb", "logits"):
-                if out[k].requires_grad:
-                    out[k].register_hook(flush_denormals)
+            out["rgb"], out["logits"] = FlushDenormalGrad.apply(out["rgb"]), FlushDenormalGrad.apply(out["logits"])
         return out
 
-    def passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool, band=None) -> list[dict]:
+    def passes(self, origins: torch.Tensor, dirs: torch.Tensor, train: bool, band=None, draws=None) -> list[dict]:
         """Coarse pass and, with a fine network, the fine pass over coarse + importance samples (NeRF).
-        band: precomputed (t0, t1) [R, runs] of the occupancy grid for these rays (training pixels)."""
+        band: precomputed (t0, t1) [R, runs] of the occupancy grid for these rays (training pixels).
+        draws: a training pass's random numbers (train_draws), drawn here when None."""
         cfg = self.config
+        if train and draws is None:
+            draws = self.train_draws(len(origins))
+        draws = draws if train else {}
         norms = dirs.norm(dim=-1)
         viewdirs = dirs / norms[:, None]
+        u = draws.get("coarse_bins")
         if self.grid is not None:
             t0, t1 = band if band is not None else self.grid.bands(origins, dirs, self.near, self.far, cfg.grid_runs)[:2]
-            t = stratified_in_intervals(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
+            t = stratified_in_intervals(t0, t1, cfg.n_coarse, perturb=train, u=u)
         else:
             t0 = torch.full_like(norms, self.near)
             t1 = torch.full_like(norms, self.far)
-            t = stratified_samples(t0, t1, cfg.n_coarse, perturb=train, generator=self._gen)
-        out = [self._eval(self.coarse, t, origins, dirs, viewdirs, norms, train)]
+            t = stratified_samples(t0, t1, cfg.n_coarse, perturb=train, u=u)
+        out = [self._eval(self.coarse, t, origins, dirs, viewdirs, norms, train, draws.get("coarse_noise"))]
         if self.fine is not None:
             w = out[0]["weights"].detach()
             mids = 0.5 * (t[:, 1:] + t[:, :-1])
-            t_f = sample_pdf(mids, w[:, 1:-1], cfg.n_fine, deterministic=not train, generator=self._gen)
+            t_f = sample_pdf(mids, w[:, 1:-1], cfg.n_fine, deterministic=not train, u=draws.get("fine_quantiles"))
             t_all, _ = torch.sort(torch.cat([t, t_f.detach()], -1), -1)
-            out.append(self._eval(self.fine, t_all, origins, dirs, viewdirs, norms, train))
+            out.append(self._eval(self.fine, t_all, origins, dirs, viewdirs, norms, train, draws.get("fine_noise")))
         return out
 
     def render_rays(self, origins: torch.Tensor, directions: torch.Tensor) -> RenderOutput:

@@ -23,12 +23,14 @@ def stratified_samples(
     *,
     perturb: bool,
     generator: torch.Generator | None = None,
+    u: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """NeRF's stratified sampling of t in [near, far], [R, S], sorted along each ray.
 
     near, far: [R]. The S points of `linspace(near, far, S)` define bins between midpoints (the first
     and last bins are half-width, as in NeRF); with perturb each sample is uniform in its bin,
-    without it the samples are the linspace points themselves.
+    without it the samples are the linspace points themselves. u: the uniform draws [R, S] of the
+    perturbation, drawn from `generator` when None.
     """
     s = torch.linspace(0.0, 1.0, n_samples, device=near.device, dtype=near.dtype)
     t = near[:, None] + (far - near)[:, None] * s
@@ -37,7 +39,8 @@ def stratified_samples(
     mids = 0.5 * (t[:, 1:] + t[:, :-1])
     lower = torch.cat([t[:, :1], mids], -1)
     upper = torch.cat([mids, t[:, -1:]], -1)
-    u = torch.rand(t.shape, generator=generator, device=t.device, dtype=t.dtype)
+    if u is None:
+        u = torch.rand(t.shape, generator=generator, device=t.device, dtype=t.dtype)
     return lower + (upper - lower) * u
 
 
@@ -48,11 +51,13 @@ def sample_pdf(
     *,
     deterministic: bool,
     generator: torch.Generator | None = None,
+    u: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Importance samples [R, n] from the piecewise-constant pdf `weights` [R, B] on `bins` [R, B+1].
 
     NeRF's sample_pdf (inverse-transform sampling; +1e-5 on the weights keeps empty rays defined).
     deterministic: evenly spaced quantiles instead of uniform random ones (NeRF at test time).
+    u: the random quantiles [R, n], drawn from `generator` when None.
     """
     weights = weights + 1e-5
     pdf = weights / weights.sum(-1, keepdim=True)
@@ -61,7 +66,7 @@ def sample_pdf(
     shape = (cdf.shape[0], n_samples)
     if deterministic:
         u = torch.linspace(0.0, 1.0, n_samples, device=cdf.device, dtype=cdf.dtype).expand(shape)
-    else:
+    elif u is None:
         u = torch.rand(shape, generator=generator, device=cdf.device, dtype=cdf.dtype)
     u = u.contiguous()
     idx = torch.searchsorted(cdf.contiguous(), u, right=True)
@@ -104,15 +109,22 @@ def render_depth(weights: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 def stratified_in_intervals(
-    t0: torch.Tensor, t1: torch.Tensor, n_samples: int, *, perturb: bool, generator: torch.Generator | None = None
+    t0: torch.Tensor,
+    t1: torch.Tensor,
+    n_samples: int,
+    *,
+    perturb: bool,
+    generator: torch.Generator | None = None,
+    u: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Stratified samples [R, n] over the union of sorted, disjoint intervals [t0, t1] ([R, K]).
 
     The union is laid end to end, sampled like `stratified_samples` over its total length, and
     mapped back, so each interval gets samples in proportion to its length (empty ones none).
+    u: as in `stratified_samples`.
     """
     lens = (t1 - t0).clamp(min=0)
     cum = torch.cumsum(lens, -1)
-    u = stratified_samples(torch.zeros_like(cum[:, 0]), cum[:, -1], n_samples, perturb=perturb, generator=generator)
+    u = stratified_samples(torch.zeros_like(cum[:, 0]), cum[:, -1], n_samples, perturb=perturb, generator=generator, u=u)
     k = torch.searchsorted(cum.contiguous(), u.contiguous(), right=True).clamp(max=lens.shape[1] - 1)
     return t0.gather(-1, k) + (u - (cum - lens).gather(-1, k))

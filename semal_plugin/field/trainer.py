@@ -9,6 +9,7 @@ MSE on colour of every pass + 0.04 x cross-entropy on labelled rays, lr decayed 
 from __future__ import annotations
 
 import time
+import warnings
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -154,22 +155,37 @@ class TrainingData:
         return Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth, band)
 
 
-def chunk_loss(cfg: VolumetricConfig, passes: list[dict], batch: Batch, rows: slice, counts: tuple) -> torch.Tensor:
-    """The step's loss restricted to batch rays `rows`, normalised by whole-batch counts
-    (rays, labelled rays, rays with depth), so that chunk losses add up to the batch loss."""
+def chunk_loss(
+    field: "VolumetricField", origins, dirs, band, draws: dict, rgb, labels, depth, counts: tuple
+) -> torch.Tensor:
+    """The loss of one chunk of a step's rays (their passes given the pre-drawn random numbers
+    `draws`), normalised by whole-batch counts (rays, labelled rays, rays with depth), so that
+    chunk losses add up to the batch loss. A pure function of its tensors: the compiled step."""
+    cfg = field.config
     n_rays, n_lab, n_depth = counts
-    lab = batch.labels[rows]
-    loss = torch.zeros((), device=batch.rgb.device)
-    for p in passes:
-        loss = loss + F.mse_loss(p["rgb"], batch.rgb[rows], reduction="sum") / (3 * n_rays)
+    loss = torch.zeros((), device=rgb.device)
+    for p in field.passes(origins, dirs, train=True, band=band, draws=draws):
+        loss = loss + F.mse_loss(p["rgb"], rgb, reduction="sum") / (3 * n_rays)
         if cfg.semantic_weight > 0:
-            ce = F.cross_entropy(p["logits"], lab, ignore_index=-1, reduction="sum") / n_lab
+            ce = F.cross_entropy(p["logits"], labels, ignore_index=-1, reduction="sum") / n_lab
             loss = loss + cfg.semantic_weight * ce
-        if cfg.depth_weight > 0 and batch.depth is not None:
-            d = batch.depth[rows]
-            err = (p["depth"] - d).abs() * (d > 0)
+        if cfg.depth_weight > 0 and depth is not None:
+            err = (p["depth"] - depth).abs() * (depth > 0)
             loss = loss + cfg.depth_weight * err.sum() / n_depth
     return loss
+
+
+_compiled_chunk_loss = None  # torch.compile(chunk_loss), made on first use
+
+
+def _chunk_loss_fn(field: "VolumetricField"):
+    """chunk_loss, compiled (static shapes) where config.compile asks for it and it compiles here."""
+    global _compiled_chunk_loss
+    if not field.config.compile or field.compile_failed:
+        return chunk_loss
+    if _compiled_chunk_loss is None:
+        _compiled_chunk_loss = torch.compile(chunk_loss, dynamic=False)
+    return _compiled_chunk_loss
 
 
 def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
@@ -188,9 +204,25 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
     for i in range(0, n, chunk):
         rows = slice(i, i + chunk)
         band = (batch.band[0][rows], batch.band[1][rows]) if batch.band is not None else None
-        passes = field.passes(batch.origins[rows], batch.dirs[rows], train=True, band=band)
-        loss = chunk_loss(field.config, passes, batch, rows, counts)
-        loss.backward()
+        depth = batch.depth[rows] if batch.depth is not None else None
+        rgb = batch.rgb[rows]
+        args = (batch.origins[rows], batch.dirs[rows], band, field.train_draws(len(rgb)), rgb, batch.labels[rows], depth, counts)
+        fn = _chunk_loss_fn(field)
+        try:
+            loss = fn(field, *args)
+            loss.backward()  # inside: the compiled backward is built at its first call
+        except Exception as e:  # noqa: BLE001 - no working compiler here: the same chunk, eager
+            if fn is chunk_loss:
+                raise
+            first = (str(e).strip().splitlines() or [""])[0]
+            warnings.warn(
+                f"torch.compile failed ({type(e).__name__}: {first}); training runs eager (on the CPU it needs a "
+                "C++ compiler such as g++; --model-config.no-compile skips it)",
+                stacklevel=2,
+            )
+            field.compile_failed = True
+            loss = chunk_loss(field, *args)
+            loss.backward()
         total += loss.detach()
     return total
 

@@ -78,6 +78,7 @@ def run(config) -> dict:
     from .machine import machine_info
 
     device = resolve_device(config.device)
+    model_config = config.resolved().model_config
     with tempfile.TemporaryDirectory() as tmp:
         out = config.output or Path(tmp) / "run"
         t0 = time.perf_counter()
@@ -88,7 +89,8 @@ def run(config) -> dict:
     return {
         "model": config.model,
         **machine_info(device),
-        "precision": "bf16" if use_bf16(getattr(config.model_config, "mixed_precision", "off"), device) else "fp32",
+        "precision": "bf16" if use_bf16(getattr(model_config, "mixed_precision", "off"), device) else "fp32",
+        "compile": bool(getattr(model_config, "compile", False)),  # asked for (VolumetricConfig.compile)
         "strategy": config.strategy,
         "preset": config.preset,
         "train_frames": metrics["dataset"]["frames"]["train"],

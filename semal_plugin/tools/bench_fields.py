@@ -122,6 +122,8 @@ def bench_train(
         "device": str(dev),
         **machine_info(dev),
         "precision": getattr(field, "precision", "fp32"),
+        # whether the steps ran torch.compile'd (VolumetricConfig.compile, and it compiled here)
+        "compiled": bool(getattr(field.config, "compile", False)) and not getattr(field, "compile_failed", False),
         "image_size": list(scene.image_size),
         "steps": steps,
         "seconds": stats.seconds,

@@ -1,0 +1,70 @@
+"""VolumetricConfig.compile: each training chunk (trainer.chunk_loss) under torch.compile computes
+the eager step's loss and gradients, to float32 rounding, from the same pre-drawn random numbers;
+where compilation fails, training warns once and goes on eager."""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+
+import pytest
+import torch
+
+from semal_plugin.adapters.hash_grid import HashGridField
+from semal_plugin.adapters.semantic_nerf import SemanticNeRF
+from semal_plugin.field import trainer
+from semal_plugin.scene import load_scene
+
+CPU = torch.device("cpu")
+
+# The three training paths: the CPU preset (depth-guided bands, one network), the paper's
+# (stratified near..far, sigma noise, a fine network over importance samples), and the hash grid
+# (whose hash-table lookup stays eager inside the compiled chunk).
+CASES = {
+    "semantic_nerf-tiny": (SemanticNeRF, {}),
+    "semantic_nerf-paper-sampling": (
+        SemanticNeRF,
+        dict(depth_guided=False, n_coarse=6, n_fine=4, sigma_noise_std=1.0, density_activation="relu", rays_per_step=64),
+    ),
+    "hash_grid-tiny": (HashGridField, dict(rays_per_step=128)),
+}
+
+
+def _one_step(cls, cfg, scene, batch_seed=5):
+    """Loss and parameter gradients of one training step of a freshly seeded field."""
+    field = cls.create(scene, cfg, CPU, seed=3)
+    data = field.prepare_training(scene, scene.labels[scene.train_ids])
+    for net in field.networks.values():
+        net.train()
+    batch = data.sample(cfg, torch.Generator().manual_seed(batch_seed))
+    loss = trainer.train_step(field, batch)
+    return field, loss, [p.grad.clone() for net in field.networks.values() for p in net.parameters()]
+
+
+@pytest.mark.skipif(not (shutil.which("g++") or shutil.which("c++")), reason="torch.compile needs a C++ compiler on the CPU (scripts/setup.sh installs g++)")
+@pytest.mark.parametrize("case", list(CASES))
+def test_compiled_chunk_gives_the_eager_loss_and_gradients(tiny_scene_dir, case):
+    cls, changes = CASES[case]
+    scene = load_scene("replica", tiny_scene_dir)
+    base = dataclasses.replace(cls.preset("tiny"), mixed_precision="off", **changes)
+    _, eager_loss, eager_grads = _one_step(cls, dataclasses.replace(base, compile=False), scene)
+    field, loss, grads = _one_step(cls, dataclasses.replace(base, compile=True), scene)
+    assert not field.compile_failed
+    assert torch.allclose(loss, eager_loss, rtol=1e-5)
+    for a, b in zip(grads, eager_grads):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * b.abs().max().item())
+
+
+def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("no C++ compiler here\nsecond line of the compiler's output")
+
+    monkeypatch.setattr(trainer, "_compiled_chunk_loss", broken)
+    scene = load_scene("replica", tiny_scene_dir)
+    cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
+    _, eager_loss, eager_grads = _one_step(SemanticNeRF, cfg, scene)
+    with pytest.warns(UserWarning, match=r"^torch.compile failed \(RuntimeError: no C\+\+ compiler here\); training runs eager \("):
+        field, loss, grads = _one_step(SemanticNeRF, dataclasses.replace(cfg, compile=True), scene)
+    assert field.compile_failed
+    assert torch.equal(loss, eager_loss)
+    assert all(torch.equal(a, b) for a, b in zip(grads, eager_grads))
