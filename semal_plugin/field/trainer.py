@@ -176,12 +176,19 @@ def chunk_loss(
 
 
 _compiled_chunk_loss = None  # torch.compile(chunk_loss), made on first use
+_compile_failed = False  # compiling failed once in this process: every later chunk runs eager
+
+
+def compiles(field: "VolumetricField") -> bool:
+    """Whether the field's training chunks run compiled: its config asks, and compiling has not
+    failed in this process (a failure is not retried, round after round)."""
+    return bool(field.config.compile) and not _compile_failed
 
 
 def _chunk_loss_fn(field: "VolumetricField"):
-    """chunk_loss, compiled (static shapes) where config.compile asks for it and it compiles here."""
+    """chunk_loss, compiled with static shapes where `compiles(field)`."""
     global _compiled_chunk_loss
-    if not field.config.compile or field.compile_failed:
+    if not compiles(field):
         return chunk_loss
     if _compiled_chunk_loss is None:
         _compiled_chunk_loss = torch.compile(chunk_loss, dynamic=False)
@@ -212,6 +219,7 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
             loss = fn(field, *args)
             loss.backward()  # inside: the compiled backward is built at its first call
         except Exception as e:  # noqa: BLE001 - no working compiler here: the same chunk, eager
+            global _compile_failed
             if fn is chunk_loss:
                 raise
             first = (str(e).strip().splitlines() or [""])[0]
@@ -220,7 +228,7 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
                 "C++ compiler such as g++; --model-config.no-compile skips it)",
                 stacklevel=2,
             )
-            field.compile_failed = True
+            _compile_failed = True
             loss = chunk_loss(field, *args)
             loss.backward()
         total += loss.detach()

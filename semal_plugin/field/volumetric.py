@@ -68,7 +68,6 @@ class VolumetricField(VolumetricRenderer):
         super().__init__(config, num_classes, near, far, bounds, grid, device, coarse, fine, seed)
         self.step = 0
         self._optimizer: torch.optim.Optimizer | None = None
-        self.compile_failed = False  # config.compile asked, compilation failed here: training runs eager
 
     @abstractmethod
     def build_network(self) -> nn.Module:

@@ -23,6 +23,8 @@ import numpy as np
 import torch
 
 from ..field import FieldConfig, get_adapter, resolve_device
+from ..field.renderer import VolumetricConfig
+from ..field.trainer import compiles
 from ..geometry.rays import frame_rays
 from ..scene import Scene
 from .machine import machine_info
@@ -123,7 +125,7 @@ def bench_train(
         **machine_info(dev),
         "precision": getattr(field, "precision", "fp32"),
         # whether the steps ran torch.compile'd (VolumetricConfig.compile, and it compiled here)
-        "compiled": bool(getattr(field.config, "compile", False)) and not getattr(field, "compile_failed", False),
+        "compiled": isinstance(field.config, VolumetricConfig) and compiles(field),
         "image_size": list(scene.image_size),
         "steps": steps,
         "seconds": stats.seconds,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import shutil
+import warnings
 
 import pytest
 import torch
@@ -49,7 +50,7 @@ def test_compiled_chunk_gives_the_eager_loss_and_gradients(tiny_scene_dir, case)
     base = dataclasses.replace(cls.preset("tiny"), mixed_precision="off", **changes)
     _, eager_loss, eager_grads = _one_step(cls, dataclasses.replace(base, compile=False), scene)
     field, loss, grads = _one_step(cls, dataclasses.replace(base, compile=True), scene)
-    assert not field.compile_failed
+    assert trainer.compiles(field)
     assert torch.allclose(loss, eager_loss, rtol=1e-5)
     for a, b in zip(grads, eager_grads):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * b.abs().max().item())
@@ -60,11 +61,17 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
         raise RuntimeError("no C++ compiler here\nsecond line of the compiler's output")
 
     monkeypatch.setattr(trainer, "_compiled_chunk_loss", broken)
+    monkeypatch.setattr(trainer, "_compile_failed", False)  # restored after the test
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
     _, eager_loss, eager_grads = _one_step(SemanticNeRF, cfg, scene)
     with pytest.warns(UserWarning, match=r"^torch.compile failed \(RuntimeError: no C\+\+ compiler here\); training runs eager \("):
         field, loss, grads = _one_step(SemanticNeRF, dataclasses.replace(cfg, compile=True), scene)
-    assert field.compile_failed
+    assert not trainer.compiles(field)
     assert torch.equal(loss, eager_loss)
     assert all(torch.equal(a, b) for a, b in zip(grads, eager_grads))
+    # Not retried: the next field of this process trains eager without a second warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        _, again, _ = _one_step(SemanticNeRF, dataclasses.replace(cfg, compile=True), scene)
+    assert torch.equal(again, eager_loss)
