@@ -34,6 +34,16 @@ paper's Table 1, reproduced or not"), so max-min picks mostly what Entropy picks
 divided by its spread over this round's candidates: for u the spread of u(x), for d_f and d_s the
 spread of each candidate's distance to its nearest labelled region (to the candidates' mean when
 nothing is labelled yet), the spread being the 90th minus the 10th percentile.
+
+`maxmin_classbal` (ours) is `maxmin_balanced` with the entropy term u(x) multiplied, before the
+balancing, by w(x) = sum_c p_x(c) / sqrt(s_c + 1/C): p_x the region's mean pixel softmax, s_c the
+share of class c among the labelled pixels as the field reads them (it fits those labels), C the
+number of classes. A mIoU weighs every class alike, and uncertainty alone spends the budget on the
+frequent classes' boundaries (README, "What does not"); class-balanced acquisition reweights
+uncertainty by how rarely its class has been labelled, as in active learning for segmentation
+(e.g. Cai et al. 2021, CVPR, class-balanced superpixel selection). The square root and the 1/C floor
+are our choices: a class not labelled at all gets at most sqrt(C) times the weight of a class at
+share 0. It reads only what the field renders, never the labels themselves.
 """
 
 from __future__ import annotations
@@ -172,6 +182,35 @@ class BalancedMaxMin(MaxMin):
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
         ids, _ = unlabelled_budget(pool, k)
         u, blocks = maxmin_terms(pool, True, True, True, self.name)
+        u, blocks = balance_terms(u, blocks, ids, np.flatnonzero(pool.labelled))
+        return self.select_terms(pool, k, rng, u, blocks)
+
+
+def rare_class_weights(pool: PoolStats, name: str) -> np.ndarray:
+    """[R] w(x) = sum_c p_x(c) / sqrt(s_c + 1/C): how much of region x the field gives to classes
+    that the labelled set holds little of (module docstring, `maxmin_classbal`). p_x = the region's
+    mean pixel softmax; s_c = the labelled pixels' share of class c as the field reads them."""
+    p = require(pool, "class_probs", name, width=0).astype(np.float64)
+    lab = np.asarray(pool.labelled, bool)
+    mass = (np.asarray(pool.sizes, np.float64)[lab, None] * p[lab]).sum(0)
+    share = mass / mass.sum() if mass.sum() > 0 else np.zeros(p.shape[1])
+    return p @ (1.0 / np.sqrt(share + 1.0 / p.shape[1]))
+
+
+class ClassBalancedMaxMin(MaxMin):
+    """maxmin_balanced with its entropy term weighted toward rare classes (module docstring): ours."""
+
+    name = "maxmin_classbal"
+    needs = _needs(True, True, True) | {"class_probs"}
+
+    def __init__(self):
+        super().__init__(True, True, True)
+        self.name, self.needs = "maxmin_classbal", ClassBalancedMaxMin.needs
+
+    def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
+        ids, _ = unlabelled_budget(pool, k)
+        u, blocks = maxmin_terms(pool, True, True, True, self.name)
+        u = u * rare_class_weights(pool, self.name)
         u, blocks = balance_terms(u, blocks, ids, np.flatnonzero(pool.labelled))
         return self.select_terms(pool, k, rng, u, blocks)
 

@@ -43,6 +43,7 @@ DISPLAY = {
     "entropy_spatial": "Entropy+Spatial",
     "maxmin": "MaxMin (paper)",
     "maxmin_balanced": "MaxMin balanced (ours)",
+    "maxmin_classbal": "MaxMin class-balanced (ours)",
 }
 # Paper Table 3: which distance terms each variant uses (Entropy, Feature, Spatial).
 ABLATION = {

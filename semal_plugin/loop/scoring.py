@@ -41,7 +41,7 @@ def score_pool(
         raise ValueError(f"unknown PoolStats needs: {sorted(unknown)}")
     stats = PoolStats(frames=regions.frames, sizes=regions.sizes, labelled=np.asarray(labelled, bool))
     n_reg = regions.num_regions
-    if needs & {"entropy", "features", "centroids"}:
+    if needs & {"entropy", "features", "centroids", "class_probs"}:
         rng = np.random.default_rng(seed)
         f, r, c, reg = sample_region_pixels(regions.maps, n_reg, pixels_per_region, rng)
         origins, dirs = [], []
@@ -57,6 +57,9 @@ def score_pool(
         if "features" in needs:
             feats = out.features.float().cpu().numpy().astype(np.float64)
             stats.features = _segment_mean(feats, reg, n_reg).astype(np.float32)
+        if "class_probs" in needs:
+            probs = torch.softmax(out.logits.float(), -1).cpu().numpy().astype(np.float64)
+            stats.class_probs = _segment_mean(probs, reg, n_reg).astype(np.float32)
         if "centroids" in needs:
             pts = ray_points(origins, dirs, out.depth.float().cpu().numpy())
             stats.centroids = region_centroids(point_cloud(pts), reg, n_reg).astype(np.float32)

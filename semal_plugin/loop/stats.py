@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-NEEDS = frozenset({"entropy", "features", "centroids", "views"})
+NEEDS = frozenset({"entropy", "features", "centroids", "class_probs", "views"})
 
 
 @dataclass
@@ -30,6 +30,7 @@ class PoolStats:
     entropy: np.ndarray | None = None  # [R] mean pixel entropy -sum p log p (nats), paper Eq. 4
     features: np.ndarray | None = None  # [R, F] mean rendered feature (logits by default)
     centroids: np.ndarray | None = None  # [R, 3] mean back-projected point o + D(r) d, metres
+    class_probs: np.ndarray | None = None  # [R, C] mean pixel softmax: the field's class mix of the region
     views: ViewStats | None = None
 
     @property

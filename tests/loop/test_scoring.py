@@ -11,7 +11,7 @@ from semal_plugin.field import get_adapter
 from semal_plugin.loop.regions import SeedsParams, superpixel_regions
 from semal_plugin.loop.scoring import pixel_entropy, score_pool
 
-NEEDS = frozenset({"entropy", "features", "centroids"})
+NEEDS = frozenset({"entropy", "features", "centroids", "class_probs"})
 
 
 @pytest.fixture(scope="module")
@@ -29,18 +29,23 @@ def scored(tiny_scene_dir):
     est = score_pool(field, scene, regions, labelled, NEEDS, pixels_per_region=32, seed=3)
     # The reference: every pixel's entropy from whole rendered frames, summed per region.
     s1, s2 = np.zeros(regions.num_regions), np.zeros(regions.num_regions)
+    probs = np.zeros((regions.num_regions, scene.num_classes))
     for j, frame in enumerate(scene.train_ids):
-        ent = pixel_entropy(field.render_frame(scene, int(frame)).logits).numpy().astype(np.float64)
+        logits = field.render_frame(scene, int(frame)).logits
+        ent = pixel_entropy(logits).numpy().astype(np.float64)
         s1 += np.bincount(regions.maps[j].ravel(), ent, minlength=regions.num_regions)
         s2 += np.bincount(regions.maps[j].ravel(), ent**2, minlength=regions.num_regions)
+        np.add.at(probs, regions.maps[j].ravel(), torch.softmax(logits.float(), -1).numpy())
     mean = s1 / regions.sizes
     std = np.sqrt(np.maximum(s2 / regions.sizes - mean**2, 0.0))
-    return regions, full, est, mean, std
+    return regions, full, est, mean, std, probs / regions.sizes[:, None]
 
 
 def test_full_scoring_is_the_mean_over_every_pixel_of_the_rendered_frames(scored):
-    regions, full, _, mean, _ = scored
+    regions, full, _, mean, _, probs = scored
     np.testing.assert_allclose(full.entropy, mean, atol=1e-4)
+    np.testing.assert_allclose(full.class_probs, probs, atol=1e-5)  # the region's mean pixel softmax
+    np.testing.assert_allclose(full.class_probs.sum(1), 1.0, atol=1e-5)
 
 
 def test_subset_estimator_agrees_with_every_pixel(scored):
@@ -48,7 +53,7 @@ def test_subset_estimator_agrees_with_every_pixel(scored):
     m = 32 of its n pixels, drawn without replacement, lies within 4 standard errors
     sigma / sqrt(m) * sqrt((n - m) / (n - 1)) of the full mean; and the centroids, a mean of
     back-projected points, stay close to the full ones."""
-    regions, full, est, mean, std = scored
+    regions, full, est, mean, std, _ = scored
     n = regions.sizes.astype(np.float64)
     assert np.median(n) > 64  # the estimator actually subsamples
     m = np.minimum(n, 32)
@@ -63,3 +68,4 @@ def test_subset_estimator_agrees_with_every_pixel(scored):
     off = np.linalg.norm(est.centroids - full.centroids, axis=1)
     assert np.quantile(off, 0.95) < 0.08 * spread  # 0.037 here: small against the distances max-min compares
     assert est.features.shape == full.features.shape
+    assert est.class_probs.shape == full.class_probs.shape

@@ -34,6 +34,8 @@ def make_pool(n, rng, labelled_fraction=0.2, feature_dim=6, views=False):
         entropy=rng.random(n) * np.log(5),
         features=rng.standard_normal((n, feature_dim)).astype(np.float32),
         centroids=(rng.random((n, 3)) * [5, 4, 3]).astype(np.float32),
+        # from its own generator: the draws of `rng` that tests make after make_pool stay as they were
+        class_probs=np.random.default_rng(n).dirichlet(np.full(5, 0.5), n).astype(np.float32),
     )
     if views:
         ov = sp.random(n, n, density=0.05, random_state=int(rng.integers(1 << 30)), format="csr")
@@ -313,6 +315,7 @@ EXPECTED_NEEDS = {
     "entropy_feature": {"entropy", "features"},
     "entropy_spatial": {"entropy", "centroids"},
     "maxmin_balanced": {"entropy", "features", "centroids"},
+    "maxmin_classbal": {"entropy", "features", "centroids", "class_probs"},
 }
 
 

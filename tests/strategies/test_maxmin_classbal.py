@@ -1,0 +1,69 @@
+"""maxmin_classbal: maxmin_balanced with its entropy term weighted toward the classes the labelled
+set lacks; its weights by hand, its picks against a brute force, and what the weights change."""
+
+import numpy as np
+import pytest
+from test_maxmin_balanced import spread
+from test_strategies import make_pool, naive_greedy, naive_terms
+
+from semal_plugin.strategies.maxmin import BalancedMaxMin, ClassBalancedMaxMin, rare_class_weights
+
+
+def test_weights_by_hand():
+    pool = make_pool(3, np.random.default_rng(0))
+    pool.labelled = np.array([True, False, False])
+    pool.sizes = np.array([10, 5, 5])
+    pool.class_probs = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]], dtype=np.float32)
+    # labelled share s = (1, 0), C = 2: class weights 1/sqrt(1.5) and 1/sqrt(0.5)
+    w0, w1 = 1 / np.sqrt(1.5), 1 / np.sqrt(0.5)
+    assert rare_class_weights(pool, "x") == pytest.approx([w0, w1, 0.5 * (w0 + w1)])
+    pool.labelled[:] = False  # nothing labelled: every class alike, so every region alike
+    assert rare_class_weights(pool, "x") == pytest.approx([np.sqrt(2)] * 3)
+
+
+def naive_classbal_terms(pool):
+    """The terms computed independently: loops for the class shares and the nearest-labelled distances."""
+    u, blocks = naive_terms(pool, True, True, True)
+    p = pool.class_probs.astype(np.float64)
+    n_cls = p.shape[1]
+    mass = np.zeros(n_cls)
+    for r in np.flatnonzero(pool.labelled):
+        mass += pool.sizes[r] * p[r]
+    share = mass / mass.sum()
+    w = np.array([sum(p[r, c] / np.sqrt(share[c] + 1 / n_cls) for c in range(n_cls)) for r in range(len(p))])
+    u = u * w
+    ids, centres = pool.unlabelled_ids(), np.flatnonzero(pool.labelled)
+    u = u / spread(u[ids])
+    out = []
+    for b in blocks:
+        d = np.array([min(np.linalg.norm(b[x] - b[c]) for c in centres) for x in ids])
+        out.append(b / spread(d))
+    return u, out
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_classbal_matches_the_bruteforce_greedy_on_its_terms(seed):
+    rng = np.random.default_rng(400 + seed)
+    pool = make_pool(int(rng.integers(30, 60)), rng)
+    picks = ClassBalancedMaxMin().select(pool, 8, np.random.default_rng(0))
+    u, blocks = naive_classbal_terms(pool)
+    assert picks.tolist() == naive_greedy(u, blocks, np.flatnonzero(pool.labelled), pool.unlabelled_ids(), 8)
+
+
+def test_with_distances_alike_the_regions_of_an_unlabelled_class_go_first():
+    rng = np.random.default_rng(5)
+    n = 200
+    pool = make_pool(n, rng, labelled_fraction=0.2)
+    pool.features[:] = 1.0  # every distance alike: only the unary term decides
+    pool.centroids[:] = 2.0
+    rare = np.zeros(n, bool)
+    rare[rng.choice(np.flatnonzero(~pool.labelled), 40, replace=False)] = True
+    probs = np.full((n, 4), 0.02)
+    probs[~rare, 0] = 0.94  # everything labelled, and most candidates, read as class 0
+    probs[rare, 3] = 0.94  # 40 candidates read as class 3, of which nothing is labelled
+    pool.class_probs = probs.astype(np.float32)
+    k = 20
+    by_entropy = lambda ids: ids[np.argsort(-pool.entropy[ids], kind="stable")][:k].tolist()  # noqa: E731
+    rare_ids, candidates = np.flatnonzero(rare), pool.unlabelled_ids()
+    assert sorted(ClassBalancedMaxMin().select(pool, k, np.random.default_rng(0))) == sorted(by_entropy(rare_ids))
+    assert sorted(BalancedMaxMin().select(pool, k, np.random.default_rng(0))) == sorted(by_entropy(candidates))
