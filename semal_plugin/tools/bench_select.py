@@ -2,7 +2,7 @@
 
 The pool: frames of 300 regions (SEEDS, paper Sec. IV-B), 5% labelled at random (round 0), mean
 entropy uniform in [0, log C], features = class logits (a one-hot class bump of 6 plus unit
-Gaussian noise, C = feature_dim classes), centroids uniform in a 6 x 5 x 3 m room. For ViewAL a
+Gaussian noise, C = feature_dim classes) and class_probs their softmax, centroids uniform in a 6 x 5 x 3 m room. For ViewAL a
 plausible sparse overlap: every region overlaps 8 regions of frames up to two away, by 0-60%.
 """
 
@@ -36,6 +36,8 @@ def synthetic_pool(regions: int, feature_dim: int = 25, seed: int = 0, views: bo
         features=features,
         centroids=(rng.random((regions, 3)) * [6.0, 5.0, 3.0]).astype(np.float32),
     )
+    e = np.exp(features - features.max(1, keepdims=True))
+    pool.class_probs = (e / e.sum(1, keepdims=True)).astype(np.float32)  # the softmax of those logits
     if views:
         n_frames = int(frames[-1]) + 1
         a = np.repeat(np.arange(regions), 8)

@@ -401,10 +401,13 @@ def test_bench_select_on_small_pools():
     assert {"strategy", "regions", "k", "seconds", "feature_dim", "cpu", "precision"} <= set(r)
     assert r["regions"] == 3000 and r["k"] == 150 and r["seconds"] > 0 and r["feature_dim"] == 25
     assert bench_select("viewal", 900, 30, repeats=1)["k"] == 30
+    assert bench_select("maxmin_classbal", 900, 30, repeats=1)["k"] == 30
     rows = bench_select_scaling("coreset", 0.05, sizes=(600, 1200), repeats=1)
     assert [(x["regions"], x["k"]) for x in rows] == [(600, 30), (1200, 60)]
     pool = synthetic_pool(900, feature_dim=7, views=True)
     assert pool.features.shape == (900, 7) and pool.labelled.sum() == 45
+    np.testing.assert_allclose(pool.class_probs.sum(1), 1.0, rtol=1e-5)
+    assert (pool.class_probs.argmax(1) == pool.features.argmax(1)).all()
     ov = pool.views.overlap
     rows_, cols_ = ov.nonzero()
     assert ov.shape == (900, 900) and np.all(pool.frames[rows_] != pool.frames[cols_])
