@@ -199,6 +199,7 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
     """Forward and backward of one batch in ray chunks (field.train_chunk_samples) whose gradients
     accumulate: the same loss and gradient as the whole batch at once, in less memory. Returns the
     (detached) batch loss."""
+    global _compile_failed
     n = len(batch.rgb)
     counts = (
         n,
@@ -219,7 +220,6 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
             loss = fn(field, *args)
             loss.backward()  # inside: the compiled backward is built at its first call
         except Exception as e:  # noqa: BLE001 - no working compiler here: the same chunk, eager
-            global _compile_failed
             if fn is chunk_loss:
                 raise
             first = (str(e).strip().splitlines() or [""])[0]
