@@ -36,14 +36,15 @@ spread of each candidate's distance to its nearest labelled region (to the candi
 nothing is labelled yet), the spread being the 90th minus the 10th percentile.
 
 `maxmin_classbal` (ours) is `maxmin_balanced` with the entropy term u(x) multiplied, before the
-balancing, by w(x) = sum_c p_x(c) / sqrt(s_c + 1/C): p_x the region's mean pixel softmax, s_c the
-share of class c among the labelled pixels as the field reads them (it fits those labels), C the
-number of classes. A mIoU weighs every class alike, and uncertainty alone spends the budget on the
-frequent classes' boundaries (README, "What does not"); class-balanced acquisition reweights
-uncertainty by how rarely its class has been labelled, as in active learning for segmentation
-(e.g. Cai et al. 2021, CVPR, class-balanced superpixel selection). The square root and the 1/C floor
-are our choices: a class not labelled at all gets at most sqrt(C) times the weight of a class at
-share 0. It reads only what the field renders, never the labels themselves.
+balancing, by w(x) = 1 / sqrt(s_c(x) + 1/C): c(x) the class the field sees most in region x (the
+argmax of its mean pixel softmax), s_c the share of the labelled pixels that lie in regions of
+class c (the field fits those labels, so this reads the labelled set's class mix without reading a
+label), C the number of classes. A mIoU weighs every class alike, and uncertainty alone spends the
+budget on the frequent classes' boundaries (README, "What does not"); class-balanced acquisition
+reweights uncertainty by how rarely the region's dominant predicted class has been labelled, as in
+active learning for segmentation (Cai et al. 2021, CVPR, class-balanced superpixel selection). The
+square root and the 1/C floor are our choices: a class with no labelled pixel weighs at most
+sqrt(1 + C s_c) times one at share s_c (sqrt(C + 1) against the whole labelled set).
 """
 
 from __future__ import annotations
@@ -187,14 +188,15 @@ class BalancedMaxMin(MaxMin):
 
 
 def rare_class_weights(pool: PoolStats, name: str) -> np.ndarray:
-    """[R] w(x) = sum_c p_x(c) / sqrt(s_c + 1/C): how much of region x the field gives to classes
-    that the labelled set holds little of (module docstring, `maxmin_classbal`). p_x = the region's
-    mean pixel softmax; s_c = the labelled pixels' share of class c as the field reads them."""
-    p = require(pool, "class_probs", name, width=0).astype(np.float64)
+    """[R] w(x) = 1 / sqrt(s_c(x) + 1/C): how rare the class c(x) that the field sees most in region x
+    (the argmax of its mean pixel softmax) is among the labelled pixels, s_c being the share of the
+    labelled pixels in regions of class c (module docstring, `maxmin_classbal`)."""
+    p = require(pool, "class_probs", name, width=0)
+    cls = p.argmax(1)
     lab = np.asarray(pool.labelled, bool)
-    mass = (np.asarray(pool.sizes, np.float64)[lab, None] * p[lab]).sum(0)
-    share = mass / mass.sum() if mass.sum() > 0 else np.zeros(p.shape[1])
-    return p @ (1.0 / np.sqrt(share + 1.0 / p.shape[1]))
+    mass = np.bincount(cls[lab], weights=np.asarray(pool.sizes, np.float64)[lab], minlength=p.shape[1])
+    share = mass / mass.sum() if mass.sum() > 0 else mass
+    return 1.0 / np.sqrt(share[cls] + 1.0 / p.shape[1])
 
 
 class ClassBalancedMaxMin(MaxMin):

@@ -10,28 +10,27 @@ from semal_plugin.strategies.maxmin import BalancedMaxMin, ClassBalancedMaxMin, 
 
 
 def test_weights_by_hand():
-    pool = make_pool(3, np.random.default_rng(0))
-    pool.labelled = np.array([True, False, False])
-    pool.sizes = np.array([10, 5, 5])
-    pool.class_probs = np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]], dtype=np.float32)
-    # labelled share s = (1, 0), C = 2: class weights 1/sqrt(1.5) and 1/sqrt(0.5)
-    w0, w1 = 1 / np.sqrt(1.5), 1 / np.sqrt(0.5)
-    assert rare_class_weights(pool, "x") == pytest.approx([w0, w1, 0.5 * (w0 + w1)])
+    pool = make_pool(4, np.random.default_rng(0))
+    pool.labelled = np.array([True, True, False, False])
+    pool.sizes = np.array([30, 10, 5, 5])
+    pool.class_probs = np.array([[0.9, 0.1, 0.0], [0.2, 0.7, 0.1], [0.3, 0.3, 0.4], [0.6, 0.4, 0.0]], dtype=np.float32)
+    # dominant classes 0, 1, 2, 0; labelled shares s = (30/40, 10/40, 0), C = 3
+    expect = [1 / np.sqrt(0.75 + 1 / 3), 1 / np.sqrt(0.25 + 1 / 3), 1 / np.sqrt(1 / 3), 1 / np.sqrt(0.75 + 1 / 3)]
+    assert rare_class_weights(pool, "x") == pytest.approx(expect)
     pool.labelled[:] = False  # nothing labelled: every class alike, so every region alike
-    assert rare_class_weights(pool, "x") == pytest.approx([np.sqrt(2)] * 3)
+    assert rare_class_weights(pool, "x") == pytest.approx([np.sqrt(3)] * 4)
 
 
 def naive_classbal_terms(pool):
     """The terms computed independently: loops for the class shares and the nearest-labelled distances."""
     u, blocks = naive_terms(pool, True, True, True)
-    p = pool.class_probs.astype(np.float64)
+    p = pool.class_probs
     n_cls = p.shape[1]
     mass = np.zeros(n_cls)
     for r in np.flatnonzero(pool.labelled):
-        mass += pool.sizes[r] * p[r]
+        mass[int(np.argmax(p[r]))] += pool.sizes[r]
     share = mass / mass.sum()
-    w = np.array([sum(p[r, c] / np.sqrt(share[c] + 1 / n_cls) for c in range(n_cls)) for r in range(len(p))])
-    u = u * w
+    u = u * np.array([1 / np.sqrt(share[int(np.argmax(p[r]))] + 1 / n_cls) for r in range(len(p))])
     ids, centres = pool.unlabelled_ids(), np.flatnonzero(pool.labelled)
     u = u / spread(u[ids])
     out = []
