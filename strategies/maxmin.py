@@ -183,8 +183,12 @@ class BalancedMaxMin(MaxMin):
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
         ids, _ = unlabelled_budget(pool, k)
         u, blocks = maxmin_terms(pool, True, True, True, self.name)
-        u, blocks = balance_terms(u, blocks, ids, np.flatnonzero(pool.labelled))
+        u, blocks = balance_terms(self.weigh(pool, u), blocks, ids, np.flatnonzero(pool.labelled))
         return self.select_terms(pool, k, rng, u, blocks)
+
+    def weigh(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
+        """The entropy term before the balancing (a variant's hook): as it is."""
+        return u
 
 
 def rare_class_weights(pool: PoolStats, name: str) -> np.ndarray:
@@ -199,22 +203,18 @@ def rare_class_weights(pool: PoolStats, name: str) -> np.ndarray:
     return 1.0 / np.sqrt(share[cls] + 1.0 / p.shape[1])
 
 
-class ClassBalancedMaxMin(MaxMin):
+class ClassBalancedMaxMin(BalancedMaxMin):
     """maxmin_balanced with its entropy term weighted toward rare classes (module docstring): ours."""
 
     name = "maxmin_classbal"
     needs = _needs(True, True, True) | {"class_probs"}
 
     def __init__(self):
-        super().__init__(True, True, True)
+        super().__init__()
         self.name, self.needs = "maxmin_classbal", ClassBalancedMaxMin.needs
 
-    def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
-        ids, _ = unlabelled_budget(pool, k)
-        u, blocks = maxmin_terms(pool, True, True, True, self.name)
-        u = u * rare_class_weights(pool, self.name)
-        u, blocks = balance_terms(u, blocks, ids, np.flatnonzero(pool.labelled))
-        return self.select_terms(pool, k, rng, u, blocks)
+    def weigh(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
+        return u * rare_class_weights(pool, self.name)
 
 
 class MaxMinStrategy(MaxMin):

@@ -14,7 +14,11 @@ def spread(v):
 
 def naive_balanced_terms(pool):
     """The balanced terms computed independently: nearest-labelled distances by brute force."""
-    u, blocks = naive_terms(pool, True, True, True)
+    return naive_balance(pool, *naive_terms(pool, True, True, True))
+
+
+def naive_balance(pool, u, blocks):
+    """u and the blocks divided by their spreads over the candidates, by brute force."""
     ids, centres = pool.unlabelled_ids(), np.flatnonzero(pool.labelled)
     u = u / spread(u[ids])
     out = []

@@ -3,7 +3,7 @@ set lacks; its weights by hand, its picks against a brute force, and what the we
 
 import numpy as np
 import pytest
-from test_maxmin_balanced import spread
+from test_maxmin_balanced import naive_balance
 from test_strategies import make_pool, naive_greedy, naive_terms
 
 from semal_plugin.strategies.maxmin import BalancedMaxMin, ClassBalancedMaxMin, rare_class_weights
@@ -31,13 +31,7 @@ def naive_classbal_terms(pool):
         mass[int(np.argmax(p[r]))] += pool.sizes[r]
     share = mass / mass.sum()
     u = u * np.array([1 / np.sqrt(share[int(np.argmax(p[r]))] + 1 / n_cls) for r in range(len(p))])
-    ids, centres = pool.unlabelled_ids(), np.flatnonzero(pool.labelled)
-    u = u / spread(u[ids])
-    out = []
-    for b in blocks:
-        d = np.array([min(np.linalg.norm(b[x] - b[c]) for c in centres) for x in ids])
-        out.append(b / spread(d))
-    return u, out
+    return naive_balance(pool, u, blocks)
 
 
 @pytest.mark.parametrize("seed", range(3))
