@@ -43,8 +43,8 @@ label), C the number of classes. A mIoU weighs every class alike, and uncertaint
 budget on the frequent classes' boundaries (README, "What does not"); class-balanced acquisition
 reweights uncertainty by how rarely the region's dominant predicted class has been labelled, as in
 active learning for segmentation (Cai et al. 2021, CVPR, class-balanced superpixel selection). The
-square root and the 1/C floor are our choices: a class with no labelled pixel weighs at most
-sqrt(1 + C s_c) times one at share s_c (sqrt(C + 1) against the whole labelled set).
+square root and the 1/C floor are our choices: a class with no labelled pixel weighs sqrt(1 + C s_c)
+times as much as one at share s_c, so at most sqrt(C + 1) times a class that holds every label.
 """
 
 from __future__ import annotations
