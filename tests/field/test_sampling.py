@@ -89,6 +89,9 @@ def test_stratified_samples_lie_in_their_bins_and_follow_the_generator():
     assert torch.equal(t, again)
     assert not torch.equal(t, other)
     assert torch.allclose(stratified_samples(near, far, s, perturb=False), grid)
+    # Pre-drawn numbers (VolumetricRenderer.train_draws) give what the generator's own draw gives.
+    u = torch.rand((3, s), generator=torch.Generator().manual_seed(3))
+    assert torch.equal(stratified_samples(near, far, s, perturb=True, u=u), t)
 
 
 def test_importance_samples_follow_the_weights():
@@ -97,6 +100,8 @@ def test_importance_samples_follow_the_weights():
     weights[:, 6] = 0.91  # 91% of the mass in [6, 7)
     t = sample_pdf(bins, weights, 64, deterministic=False, generator=torch.Generator().manual_seed(0))
     assert t.shape == (200, 64)
+    u = torch.rand((200, 64), generator=torch.Generator().manual_seed(0))
+    assert torch.equal(sample_pdf(bins, weights, 64, deterministic=False, u=u), t)
     share = ((t >= 6) & (t < 7)).float().mean().item()
     mass = 0.91 / weights[0].sum().item()
     assert abs(share - mass) < 0.02
