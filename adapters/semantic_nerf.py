@@ -58,6 +58,38 @@ def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
     return torch.cat([x, sc.flatten(1)], -1)
 
 
+def band_major_columns(n_freqs: int) -> list[int]:
+    """Where each column of the band-major embedding [x, sin(2^k x_j) for all (k, j), cos(2^k x_j)
+    for all (k, j)] sits in NeRF's interleaved one (positional_encoding)."""
+    sin = [3 + 6 * k + j for k in range(n_freqs) for j in range(3)]
+    return [0, 1, 2, *sin, *(c + 3 for c in sin)]
+
+
+def padded_width(n_freqs: int) -> int:
+    """The band-major embedding's width: NeRF's 3 + 6L, padded with zero columns to a multiple of 8."""
+    return -(-(3 + 6 * n_freqs) // 8) * 8
+
+
+def band_major_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
+    """positional_encoding's values with its columns in band-major order (band_major_columns) and
+    zero columns up to padded_width: sin and cos each over one contiguous block, which compiled
+    CPU code vectorises (NeRF's interleaved order measured ~5x slower there, ~7% of a fast-preset
+    step), and a GEMM width of a multiple of 8. The same products as positional_encoding."""
+    with torch.autocast(x.device.type, enabled=False):
+        xf = x @ _frequency_matrix(n_freqs, x.device, x.dtype)  # [M, 3L], column 3k + j = 2^k x_j
+    pad = x.new_zeros(x.shape[0], padded_width(n_freqs) - 3 - 6 * n_freqs)
+    return torch.cat([x, torch.sin(xf), torch.cos(xf), pad], -1)
+
+
+def band_major_weight(weight: torch.Tensor, columns: torch.Tensor, width: int) -> torch.Tensor:
+    """The first columns of a layer's weight, which read NeRF's embedding, reordered by
+    `columns` and zero-padded to `width`, so that it reads band_major_encoding instead: the same
+    layer, with its parameters kept in NeRF's layout (checkpoints, the reference's weights)."""
+    n = columns.numel()
+    pad = weight.new_zeros(weight.shape[0], width - n)
+    return torch.cat([weight[:, :n].index_select(1, columns), pad, weight[:, n:]], 1)
+
+
 class SemanticNeRFNet(nn.Module):
     """One Semantic-NeRF MLP (coarse or fine). Layer names follow the reference implementation."""
 
@@ -78,13 +110,19 @@ class SemanticNeRFNet(nn.Module):
         self.semantic_linear = nn.Sequential(
             nn.Linear(w, cfg.semantic_width), nn.ReLU(inplace=True), nn.Linear(cfg.semantic_width, num_classes)
         )
+        # The layers reading an embedding read it band-major (band_major_encoding): the
+        # parameters stay in NeRF's layout, their columns reordered in the forward.
+        self.register_buffer("pts_columns", torch.tensor(band_major_columns(cfg.pos_freqs)), persistent=False)
+        self.register_buffer("dir_columns", torch.tensor(band_major_columns(cfg.dir_freqs)), persistent=False)
 
     def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
         r, s, _ = points.shape
-        x = positional_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
+        x = band_major_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
         h = x
         for i, layer in enumerate(self.pts_linears):
-            h = F.relu(layer(h), inplace=True)
+            reads_x = i == 0 or i - 1 in self.cfg.skips  # its first in_pts columns read the embedding
+            weight = band_major_weight(layer.weight, self.pts_columns, x.shape[1]) if reads_x else layer.weight
+            h = F.relu(F.linear(h, weight, layer.bias), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
         # The three layers reading the trunk output (density, feature, semantic hidden) run as one
@@ -97,7 +135,8 @@ class SemanticNeRFNet(nn.Module):
         # views_linear on cat([feature, enc(dir)]): the direction part is the same for all samples of
         # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
-        per_ray = F.linear(positional_encoding(viewdirs, self.cfg.dir_freqs), wd, self.views_linear.bias)
+        d = band_major_encoding(viewdirs, self.cfg.dir_freqs)
+        per_ray = F.linear(d, band_major_weight(wd, self.dir_columns, d.shape[1]), self.views_linear.bias)
         hv = F.relu(F.linear(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
         rgb = torch.sigmoid(self.rgb_linear(hv))
         return sigma, rgb, logits

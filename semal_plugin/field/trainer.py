@@ -175,7 +175,10 @@ def chunk_loss(
     return loss
 
 
-_compiled_chunk_loss = None  # torch.compile(chunk_loss), made on first use
+_compiled_chunk_loss: dict = {}  # device type -> torch.compile(chunk_loss), made on first use
+# On the CPU the compiled graph's kernels are called from C++ rather than a Python wrapper: ~0.3
+# ms of a ~9 ms fp32 fast-preset step (README, "Measured on a 2-core CPU"), no slower to compile.
+_COMPILE_OPTIONS = {"cpu": {"cpp_wrapper": True}}
 _compile_failed = False  # compiling failed once in this process: every later chunk runs eager
 
 
@@ -187,12 +190,12 @@ def compiles(field: "VolumetricField") -> bool:
 
 def _chunk_loss_fn(field: "VolumetricField"):
     """chunk_loss, compiled with static shapes where `compiles(field)`."""
-    global _compiled_chunk_loss
     if not compiles(field):
         return chunk_loss
-    if _compiled_chunk_loss is None:
-        _compiled_chunk_loss = torch.compile(chunk_loss, dynamic=False)
-    return _compiled_chunk_loss
+    kind = field.device.type
+    if kind not in _compiled_chunk_loss:
+        _compiled_chunk_loss[kind] = torch.compile(chunk_loss, dynamic=False, options=_COMPILE_OPTIONS.get(kind))
+    return _compiled_chunk_loss[kind]
 
 
 def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:

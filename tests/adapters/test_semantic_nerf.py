@@ -10,7 +10,14 @@ import pytest
 import torch
 from torch import nn
 
-from semal_plugin.adapters.semantic_nerf import SemanticNeRF, SemanticNeRFNet, positional_encoding
+from semal_plugin.adapters.semantic_nerf import (
+    SemanticNeRF,
+    SemanticNeRFNet,
+    band_major_columns,
+    band_major_encoding,
+    padded_width,
+    positional_encoding,
+)
 from semal_plugin.scene.synthetic import synthetic_scene
 from semal_plugin.loop.metrics import compute_metrics
 from semal_plugin.field.renderer import activate_density
@@ -92,14 +99,28 @@ def test_positional_encoding_matches_nerf_embedder():
     assert torch.allclose(positional_encoding(x, 10), torch.cat(ref, -1))
 
 
-def test_per_ray_view_branch_equals_the_concatenated_reference():
-    """The view branch is computed once per ray; it must equal NeRF's cat([feature, enc(dir)])."""
+def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
+    x = torch.randn(11, 3)
+    for n_freqs in (4, 10):
+        enc = band_major_encoding(x, n_freqs)
+        nerf = positional_encoding(x, n_freqs)
+        assert enc.shape == (11, padded_width(n_freqs)) and padded_width(n_freqs) % 8 == 0
+        assert sorted(band_major_columns(n_freqs)) == list(range(nerf.shape[1]))
+        assert torch.allclose(enc[:, : nerf.shape[1]], nerf[:, band_major_columns(n_freqs)], atol=1e-6, rtol=0)
+        assert (enc[:, nerf.shape[1] :] == 0).all()
+
+
+@pytest.mark.parametrize("skips", [(4,), ()])
+def test_network_equals_nerfs_layers_on_nerfs_embedding(skips):
+    """The network reads the band-major embedding through reordered weight columns; it must equal
+    NeRF's layers applied to NeRF's embedding, and its view branch (computed once per ray) NeRF's
+    cat([feature, enc(dir)])."""
     torch.manual_seed(0)
-    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16)
+    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips)
     net = SemanticNeRFNet(cfg, 4)
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
-    _, rgb, _ = net(pts, dirs)
+    sigma, rgb, logits = net(pts, dirs)
     x = positional_encoding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
     h = x
     for i, layer in enumerate(net.pts_linears):
@@ -109,6 +130,8 @@ def test_per_ray_view_branch_equals_the_concatenated_reference():
     d = positional_encoding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
     hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
     assert torch.allclose(rgb.reshape(-1, 3), torch.sigmoid(net.rgb_linear(hv)), atol=1e-6)
+    assert torch.allclose(sigma.reshape(-1), net.alpha_linear(h)[:, 0], atol=1e-5)
+    assert torch.allclose(logits.reshape(-1, 4), net.semantic_linear(h), atol=1e-5)
 
 
 def test_paper_path_trains_and_renders_with_importance_sampling(scene):

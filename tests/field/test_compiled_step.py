@@ -60,7 +60,7 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here\nsecond line of the compiler's output")
 
-    monkeypatch.setattr(trainer, "_compiled_chunk_loss", broken)
+    monkeypatch.setattr(trainer, "_compiled_chunk_loss", {"cpu": broken})
     monkeypatch.setattr(trainer, "_compile_failed", False)  # restored after the test
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
