@@ -46,21 +46,9 @@ def _frequency_matrix(n_freqs: int, device: torch.device, dtype: torch.dtype) ->
     return (torch.eye(3, device=device, dtype=dtype)[:, None, :] * freqs[None, :, None]).reshape(3, 3 * n_freqs)
 
 
-def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
-    """NeRF's embedding [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x), cos(2^(L-1) x)], [M, 3+6L].
-
-    The products 2^k x_j come from one [M, 3] x [3, 3L] matmul with powers of two and zeros: each
-    entry is one exact product plus exact zeros, the same bits as the broadcast product x * 2^k
-    (finite x), without that product's 3-wide inner loop. Never under autocast: bf16 would round x."""
-    with torch.autocast(x.device.type, enabled=False):
-        xf = (x @ _frequency_matrix(n_freqs, x.device, x.dtype)).view(-1, n_freqs, 3)  # [M, L, 3]
-    sc = torch.stack([torch.sin(xf), torch.cos(xf)], 2)  # [M, L, 2, 3]: NeRF's sin, cos order per band
-    return torch.cat([x, sc.flatten(1)], -1)
-
-
 def band_major_columns(n_freqs: int) -> list[int]:
     """Where each column of the band-major embedding [x, sin(2^k x_j) for all (k, j), cos(2^k x_j)
-    for all (k, j)] sits in NeRF's interleaved one (positional_encoding)."""
+    for all (k, j)] sits in NeRF's [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x), cos(2^(L-1) x)]."""
     sin = [3 + 6 * k + j for k in range(n_freqs) for j in range(3)]
     return [0, 1, 2, *sin, *(c + 3 for c in sin)]
 
@@ -71,10 +59,12 @@ def padded_width(n_freqs: int) -> int:
 
 
 def band_major_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
-    """positional_encoding's values with its columns in band-major order (band_major_columns) and
-    zero columns up to padded_width: sin and cos each over one contiguous block, which compiled
-    CPU code vectorises (NeRF's interleaved order measured ~5x slower there, ~7% of a fast-preset
-    step), and a GEMM width of a multiple of 8. The same products as positional_encoding."""
+    """NeRF's positional encoding, its columns in band-major order (band_major_columns) and zero
+    columns up to padded_width: sin and cos each over one contiguous block, which compiled CPU code
+    vectorises (NeRF's interleaved order measured ~5x slower there, ~7% of a fast-preset step), and
+    a GEMM width of a multiple of 8. The products 2^k x_j come from one [M, 3] x [3, 3L] matmul with
+    powers of two and zeros: each entry is one exact product plus exact zeros, the same bits as the
+    broadcast product x * 2^k (finite x). Never under autocast: bf16 would round x."""
     with torch.autocast(x.device.type, enabled=False):
         xf = x @ _frequency_matrix(n_freqs, x.device, x.dtype)  # [M, 3L], column 3k + j = 2^k x_j
     pad = x.new_zeros(x.shape[0], padded_width(n_freqs) - 3 - 6 * n_freqs)

@@ -16,7 +16,6 @@ from semal_plugin.adapters.semantic_nerf import (
     band_major_columns,
     band_major_encoding,
     padded_width,
-    positional_encoding,
 )
 from semal_plugin.scene.synthetic import synthetic_scene
 from semal_plugin.loop.metrics import compute_metrics
@@ -91,19 +90,19 @@ def test_paper_field_has_separate_coarse_and_fine_networks_and_the_lr_schedule(s
     assert field.lr_at(100_000) == pytest.approx(5e-4 * 0.1**0.4)
 
 
-def test_positional_encoding_matches_nerf_embedder():
-    x = torch.randn(11, 3)
-    ref = [x]
-    for k in range(10):  # NeRF: identity, then sin and cos of each frequency band 2^k in turn
-        ref += [torch.sin(x * 2.0**k), torch.cos(x * 2.0**k)]
-    assert torch.allclose(positional_encoding(x, 10), torch.cat(ref, -1))
+def nerf_embedding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
+    """NeRF's embedder: identity, then sin and cos of each frequency band 2^k in turn."""
+    out = [x]
+    for k in range(n_freqs):
+        out += [torch.sin(x * 2.0**k), torch.cos(x * 2.0**k)]
+    return torch.cat(out, -1)
 
 
 def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
     x = torch.randn(11, 3)
     for n_freqs in (4, 10):
         enc = band_major_encoding(x, n_freqs)
-        nerf = positional_encoding(x, n_freqs)
+        nerf = nerf_embedding(x, n_freqs)
         assert enc.shape == (11, padded_width(n_freqs)) and padded_width(n_freqs) % 8 == 0
         assert sorted(band_major_columns(n_freqs)) == list(range(nerf.shape[1]))
         assert torch.allclose(enc[:, : nerf.shape[1]], nerf[:, band_major_columns(n_freqs)], atol=1e-6, rtol=0)
@@ -121,13 +120,13 @@ def test_network_equals_nerfs_layers_on_nerfs_embedding(skips):
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
     sigma, rgb, logits = net(pts, dirs)
-    x = positional_encoding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
+    x = nerf_embedding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
     h = x
     for i, layer in enumerate(net.pts_linears):
         h = torch.relu(layer(h))
         if i in cfg.skips:
             h = torch.cat([x, h], -1)
-    d = positional_encoding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
+    d = nerf_embedding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
     hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
     assert torch.allclose(rgb.reshape(-1, 3), torch.sigmoid(net.rgb_linear(hv)), atol=1e-6)
     assert torch.allclose(sigma.reshape(-1), net.alpha_linear(h)[:, 0], atol=1e-5)
