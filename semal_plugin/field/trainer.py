@@ -176,7 +176,7 @@ def chunk_loss(
 
 
 _compiled_chunk_loss: dict = {}  # device type -> torch.compile(chunk_loss), made on first use
-# On the CPU the compiled graph's kernels are called from C++ rather than a Python wrapper: ~0.3
+# On the CPU the compiled graph's kernels are called from C++ rather than a Python wrapper: ~0.5
 # ms of a ~9 ms fp32 fast-preset step (README, "Measured on a 2-core CPU"), no slower to compile.
 _COMPILE_OPTIONS = {"cpu": {"cpp_wrapper": True}}
 _compile_failed = False  # compiling failed once in this process: every later chunk runs eager
