@@ -41,7 +41,7 @@ class SemanticNeRFConfig(VolumetricConfig):
 
 
 def _frequency_matrix(n_freqs: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """[3, 3L] with 2^k at (j, 3k + j), zeros elsewhere: x @ it is [2^k x_j] in NeRF's order."""
+    """[3, 3L] with 2^k at (j, 3k + j), zeros elsewhere: x @ it is [2^k x_j], band by band."""
     freqs = 2.0 ** torch.arange(n_freqs, device=device, dtype=dtype)
     return (torch.eye(3, device=device, dtype=dtype)[:, None, :] * freqs[None, :, None]).reshape(3, 3 * n_freqs)
 
