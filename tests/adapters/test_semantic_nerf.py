@@ -111,26 +111,38 @@ def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
 
 @pytest.mark.parametrize("skips", [(4,), ()])
 def test_network_equals_nerfs_layers_on_nerfs_embedding(skips):
-    """The network reads the band-major embedding through reordered weight columns; it must equal
-    NeRF's layers applied to NeRF's embedding, and its view branch (computed once per ray) NeRF's
-    cat([feature, enc(dir)])."""
+    """The network reads the band-major embedding through reordered weight columns, stacks the heads
+    and computes the view direction part once per ray; its outputs and every parameter's gradient
+    must equal NeRF's layers applied to NeRF's embedding."""
     torch.manual_seed(0)
     cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips)
     net = SemanticNeRFNet(cfg, 4)
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
-    sigma, rgb, logits = net(pts, dirs)
-    x = nerf_embedding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
-    h = x
-    for i, layer in enumerate(net.pts_linears):
-        h = torch.relu(layer(h))
-        if i in cfg.skips:
-            h = torch.cat([x, h], -1)
-    d = nerf_embedding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
-    hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
-    assert torch.allclose(rgb.reshape(-1, 3), torch.sigmoid(net.rgb_linear(hv)), atol=1e-6)
-    assert torch.allclose(sigma.reshape(-1), net.alpha_linear(h)[:, 0], atol=1e-5)
-    assert torch.allclose(logits.reshape(-1, 4), net.semantic_linear(h), atol=1e-5)
+
+    def nerf(pts, dirs):
+        x = nerf_embedding(pts.reshape(-1, 3) / cfg.scene_scale, cfg.pos_freqs)
+        h = x
+        for i, layer in enumerate(net.pts_linears):
+            h = torch.relu(layer(h))
+            if i in cfg.skips:
+                h = torch.cat([x, h], -1)
+        d = nerf_embedding(dirs, cfg.dir_freqs).repeat_interleave(4, 0)
+        hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
+        return net.alpha_linear(h)[:, 0], torch.sigmoid(net.rgb_linear(hv)), net.semantic_linear(h)
+
+    ours = [t.reshape(-1, *t.shape[2:]) for t in net(pts, dirs)]
+    ref = nerf(pts, dirs)
+    weights = [torch.randn_like(t) for t in ref]
+    grads = []
+    for outs in (ours, ref):
+        net.zero_grad()
+        sum((w * t).sum() for w, t in zip(weights, outs)).backward(retain_graph=True)
+        grads.append({n: torch.zeros_like(p) if p.grad is None else p.grad.clone() for n, p in net.named_parameters()})
+    for a, b, atol in zip(ours, ref, (1e-5, 1e-6, 1e-5)):
+        assert torch.allclose(a, b, atol=atol)
+    for name in grads[1]:
+        assert torch.allclose(grads[0][name], grads[1][name], atol=1e-5, rtol=1e-4), name
 
 
 def test_paper_path_trains_and_renders_with_importance_sampling(scene):
