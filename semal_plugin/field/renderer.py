@@ -55,6 +55,15 @@ class VolumetricConfig(FieldConfig):
     depth_weight: float = 0.0  # weight of the L1 loss between rendered and sensor depth (metres)
     labelled_ray_fraction: float = 0.0  # share of every batch drawn from labelled pixels
     class_balanced: bool = False  # draw those labelled rays class-uniformly (rare classes)
+    # Colour-gated semantic smoothness (ours; README, "Sparse labels in the hash grid"): the weight
+    # of sum_r g_r |p(x_r) - p(x_r + e_r)|^2 / rays over the rays of unlabelled pixels, p the class
+    # distribution at a point, x_r the ray's expected surface point (rendered depth, detached),
+    # e_r ~ N(0, smoothness_radius^2 I), g_r = exp(-|rgb(x_r) - rgb(x_r + e_r)|^2 /
+    # smoothness_colour_tau) (detached): sparse labels spread along surfaces of like colour, the
+    # colour field being trained on every pixel; labelled rays have the cross-entropy instead.
+    semantic_smoothness: float = 0.0
+    smoothness_radius: float = 0.15  # scene units (metres in the built-in room, Replica, ScanNet)
+    smoothness_colour_tau: float = 0.01
     # Engineering: these bound memory or pick kernels; they do not change what is computed.
     chunk_samples: int = 1 << 18  # point-network evaluations per rendering chunk
     # Forward/backward each step's rays in chunks of about this many network evaluations, with
@@ -269,15 +278,23 @@ class VolumetricRenderer(FieldModel):
                 out["fine_noise"] = (
                     torch.randn((n_rays, cfg.n_coarse + cfg.n_fine), generator=g, device=dev) * cfg.sigma_noise_std
                 )
+        if cfg.semantic_smoothness > 0:
+            out["smoothness_jitter"] = torch.randn((n_rays, 3), generator=g, device=dev) * cfg.smoothness_radius
         return out
+
+    def evaluate_points(self, net: nn.Module, pts: torch.Tensor, viewdirs: torch.Tensor):
+        """A point network on points [R, S, 3] (bf16 autocast where the config chose it): float32
+        (raw density [R, S], rgb [R, S, 3], logits [R, S, C])."""
+        with torch.autocast(self._device.type, dtype=torch.bfloat16, enabled=self._bf16):
+            raw, rgb, logits = net(pts, viewdirs)
+        return raw.float(), rgb.float(), logits.float()
 
     def _eval(self, net, t, origins, dirs, viewdirs, norms, train, noise):
         pts = origins[:, None, :] + t[..., None] * dirs[:, None, :]
-        with torch.autocast(self._device.type, dtype=torch.bfloat16, enabled=self._bf16):
-            raw, rgb, logits = net(pts, viewdirs)
+        raw, rgb, logits = self.evaluate_points(net, pts, viewdirs)
         # Density contiguous: networks often return a column of a wider output (a strided view),
         # which every per-sample kernel below would otherwise read element by element.
-        raw, rgb, logits = raw.float().contiguous(), rgb.float(), logits.float()
+        raw = raw.contiguous()
         if noise is not None:
             raw = raw + noise
         flush = train and self.config.flush_denormal_grads and torch.is_grad_enabled()

@@ -164,7 +164,8 @@ def chunk_loss(
     cfg = field.config
     n_rays, n_lab, n_depth = counts
     loss = torch.zeros((), device=rgb.device)
-    for p in field.passes(origins, dirs, train=True, band=band, draws=draws):
+    passes = field.passes(origins, dirs, train=True, band=band, draws=draws)
+    for p in passes:
         loss = loss + F.mse_loss(p["rgb"], rgb, reduction="sum") / (3 * n_rays)
         if cfg.semantic_weight > 0:
             ce = F.cross_entropy(p["logits"], labels, ignore_index=-1, reduction="sum") / n_lab
@@ -172,7 +173,22 @@ def chunk_loss(
         if cfg.depth_weight > 0 and depth is not None:
             err = (p["depth"] - depth).abs() * (depth > 0)
             loss = loss + cfg.depth_weight * err.sum() / n_depth
+    if cfg.semantic_smoothness > 0:
+        for net, p in zip(field.networks.values(), passes):
+            s = semantic_smoothness(field, net, origins, dirs, p["depth"], draws["smoothness_jitter"], labels < 0)
+            loss = loss + cfg.semantic_smoothness * s / n_rays
     return loss
+
+
+def semantic_smoothness(field: "VolumetricField", net, origins, dirs, depth, jitter, unlabelled) -> torch.Tensor:
+    """sum_r g_r |p(x_r) - p(x_r + e_r)|^2 over the rays of unlabelled pixels (`unlabelled` [R]
+    bool): the colour-gated smoothness prior of VolumetricConfig.semantic_smoothness, both points in
+    one network call."""
+    x = origins + depth.detach()[:, None] * dirs
+    _, rgb, logits = field.evaluate_points(net, torch.stack([x, x + jitter], 1), dirs / dirs.norm(dim=-1, keepdim=True))
+    prob = F.softmax(logits, -1)
+    gate = torch.exp(-(rgb[:, 0] - rgb[:, 1]).detach().pow(2).sum(-1) / field.config.smoothness_colour_tau)
+    return (gate * unlabelled * (prob[:, 0] - prob[:, 1]).pow(2).sum(-1)).sum()
 
 
 _compiled_chunk_loss: dict = {}  # device type -> torch.compile(chunk_loss), made on first use

@@ -95,6 +95,7 @@ class VolumetricField(VolumetricRenderer):
             "n_coarse": (1, True), "n_fine": (0, True), "sigma_noise_std": (0, True), "grid_resolution": (1, True),
             "grid_dilation": (0, True), "grid_runs": (1, True), "depth_weight": (0, True),
             "labelled_ray_fraction": (0, True), "chunk_samples": (1, True), "train_chunk_samples": (0, True),
+            "semantic_smoothness": (0, True), "smoothness_radius": (0, False), "smoothness_colour_tau": (0, False),
         }
         for name, (low, inclusive) in rules.items():
             v = getattr(config, name)
