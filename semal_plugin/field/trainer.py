@@ -165,7 +165,7 @@ def chunk_loss(
     n_rays, n_lab, n_depth = counts
     loss = torch.zeros((), device=rgb.device)
     passes = field.passes(origins, dirs, train=True, band=band, draws=draws)
-    for p in passes:
+    for net, p in zip(field.networks.values(), passes):  # the coarse pass, then the fine one
         loss = loss + F.mse_loss(p["rgb"], rgb, reduction="sum") / (3 * n_rays)
         if cfg.semantic_weight > 0:
             ce = F.cross_entropy(p["logits"], labels, ignore_index=-1, reduction="sum") / n_lab
@@ -173,8 +173,7 @@ def chunk_loss(
         if cfg.depth_weight > 0 and depth is not None:
             err = (p["depth"] - depth).abs() * (depth > 0)
             loss = loss + cfg.depth_weight * err.sum() / n_depth
-    if cfg.semantic_smoothness > 0:
-        for net, p in zip(field.networks.values(), passes):
+        if cfg.semantic_smoothness > 0:
             s = semantic_smoothness(field, net, origins, dirs, p["depth"], draws["smoothness_jitter"], labels < 0)
             loss = loss + cfg.semantic_smoothness * s / n_rays
     return loss
