@@ -45,6 +45,15 @@ reweights uncertainty by how rarely the region's dominant predicted class has be
 active learning for segmentation (Cai et al. 2021, CVPR, class-balanced superpixel selection). The
 square root and the 1/C floor are our choices: a class with no labelled pixel weighs sqrt(1 + C s_c)
 times as much as one at share s_c, so at most sqrt(C + 1) times a class that holds every label.
+
+`maxmin_rarity` (ours) keeps the greedy of Eq. 3 and the balancing but changes the terms: the unary
+term is the class rarity w(x) alone (divided by its maximum), without entropy, and the distance is
+d_f alone, without d_s. In Gollapudi and Sharma's objective the unary term is any quality of an
+item; here it says how rarely the region's predicted class has been labelled. On our rooms Entropy
+picks below Random in round 1 (README, "Choosing a strategy") and CoreSet, which is d_f alone, is
+the strongest baseline: this is CoreSet's covering of the feature space with the class balance
+that made `maxmin_classbal` lead on the built-in room. It reads no entropy, so void, where the field
+is most uncertain, does not draw it (README, "Void").
 """
 
 from __future__ import annotations
@@ -176,18 +185,18 @@ class BalancedMaxMin(MaxMin):
     name = "maxmin_balanced"
     needs = _needs(True, True, True)
 
-    def __init__(self):
-        super().__init__(True, True, True)
-        self.name = "maxmin_balanced"
+    def __init__(self, use_entropy: bool = True, use_feature: bool = True, use_spatial: bool = True):
+        super().__init__(use_entropy, use_feature, use_spatial)
+        self.name, self.needs = type(self).name, type(self).needs
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
         ids, _ = unlabelled_budget(pool, k)
-        u, blocks = maxmin_terms(pool, True, True, True, self.name)
-        u, blocks = balance_terms(self.weigh(pool, u), blocks, ids, np.flatnonzero(pool.labelled))
+        u, blocks = maxmin_terms(pool, self.use_entropy, self.use_feature, self.use_spatial, self.name)
+        u, blocks = balance_terms(self.unary(pool, u), blocks, ids, np.flatnonzero(pool.labelled))
         return self.select_terms(pool, k, rng, u, blocks)
 
-    def weigh(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
-        """The entropy term before the balancing (a variant's hook): as it is."""
+    def unary(self, pool: PoolStats, u: np.ndarray | None) -> np.ndarray | None:
+        """The unary term before the balancing, from the normalised entropy (a variant's hook): as it is."""
         return u
 
 
@@ -209,12 +218,22 @@ class ClassBalancedMaxMin(BalancedMaxMin):
     name = "maxmin_classbal"
     needs = _needs(True, True, True) | {"class_probs"}
 
-    def __init__(self):
-        super().__init__()
-        self.name, self.needs = "maxmin_classbal", ClassBalancedMaxMin.needs
-
-    def weigh(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
+    def unary(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
         return u * rare_class_weights(pool, self.name)
+
+
+class RarityMaxMin(BalancedMaxMin):
+    """Max-min of class rarity and feature distance, balanced (module docstring): ours."""
+
+    name = "maxmin_rarity"
+    needs = _needs(False, True, False) | {"class_probs"}
+
+    def __init__(self):
+        super().__init__(use_entropy=False, use_feature=True, use_spatial=False)
+
+    def unary(self, pool: PoolStats, u: None) -> np.ndarray:
+        w = rare_class_weights(pool, self.name)
+        return w / w.max()
 
 
 class MaxMinStrategy(MaxMin):

@@ -44,6 +44,7 @@ DISPLAY = {
     "maxmin": "MaxMin (paper)",
     "maxmin_balanced": "MaxMin balanced (ours)",
     "maxmin_classbal": "MaxMin class-balanced (ours)",
+    "maxmin_rarity": "MaxMin rarity (ours)",
 }
 # Paper Table 3: which distance terms each variant uses (Entropy, Feature, Spatial).
 ABLATION = {

@@ -316,6 +316,7 @@ EXPECTED_NEEDS = {
     "entropy_spatial": {"entropy", "centroids"},
     "maxmin_balanced": {"entropy", "features", "centroids"},
     "maxmin_classbal": {"entropy", "features", "centroids", "class_probs"},
+    "maxmin_rarity": {"features", "class_probs"},
 }
 
 
