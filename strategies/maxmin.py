@@ -50,10 +50,11 @@ times as much as one at share s_c, so at most sqrt(C + 1) times a class that hol
 term is the class rarity w(x) alone (divided by its maximum), without entropy, and the distance is
 d_f alone, without d_s. In Gollapudi and Sharma's objective the unary term is any quality of an
 item; here it says how rarely the region's predicted class has been labelled. On our rooms Entropy
-picks below Random in round 1 (README, "Choosing a strategy") and CoreSet, which is d_f alone, is
-the strongest baseline: this is CoreSet's covering of the feature space with the class balance
-that made `maxmin_classbal` lead on the built-in room. It reads no entropy, so void, where the field
-is most uncertain, does not draw it (README, "Void").
+picks worse than Random in round 1 and CoreSet, which is d_f alone, is the strongest baseline: this
+is CoreSet's covering of the feature space with the class balance that made `maxmin_classbal` lead
+on the built-in room (README, "Max-min on rarity", which also gives the variants with d_s that
+measured worse). It reads no entropy, so void, where the field is most uncertain, does not draw it
+(README, "Void").
 """
 
 from __future__ import annotations
