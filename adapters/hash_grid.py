@@ -12,7 +12,8 @@ barely spread. `semantic_input="smooth"` (default) feeds the semantic MLP only t
 positional encoding (`semantic_freqs`); `"plain"` feeds it the full encoding. Measured on the
 built-in room at 160x120 (fast preset, seed 0, held-out mIoU): 5% of SEEDS superpixels labelled,
 plain 0.367, smooth 0.470; all labels, plain 0.832, smooth 0.840 (README, "How the CPU presets
-depart").
+depart"). The fast preset adds the colour-gated smoothness prior of VolumetricConfig, label
+propagation through colour: 0.531 at 5%, 0.844 with all labels (README, "Sparse labels").
 
 Rendering, sampling, training, checkpoints and presets come from `VolumetricField`. Empty-space
 skipping is the base's depth-guided sampling: the CPU presets place 6 samples per ray in the
@@ -194,6 +195,9 @@ class HashGridField(VolumetricField):
             steps=1500, rays_per_step=2048, n_coarse=6, num_levels=12, log2_table_size=16, max_resolution=1024,
             width=64, colour_layers=2, sh_degree=4, lr=1e-2, lr_decay_steps=1500, semantic_weight=0.5,
             image_width=160, **_CPU,
+            # The colour-gated smoothness prior (README, "Sparse labels in the hash grid"): at 5% of
+            # superpixels 0.562 held-out mIoU over 3 seeds against 0.498 without, all labels unchanged.
+            semantic_smoothness=0.25,
         ),
         # Instant-NGP sizes with NeRF sampling (64 stratified + 128 importance samples): a GPU preset.
         "paper": HashGridConfig(steps=30_000, rays_per_step=4096, lr=1e-2, lr_decay_steps=30_000, sigma_noise_std=0.0),
