@@ -196,7 +196,7 @@ class HashGridField(VolumetricField):
             width=64, colour_layers=2, sh_degree=4, lr=1e-2, lr_decay_steps=1500, semantic_weight=0.5,
             image_width=160, **_CPU,
             # The colour-gated smoothness prior (README, "Sparse labels in the hash grid"): at 5% of
-            # superpixels 0.562 held-out mIoU over 3 seeds against 0.498 without, all labels unchanged.
+            # superpixels 0.563 held-out mIoU over 3 seeds against 0.498 without, all labels unchanged.
             semantic_smoothness=0.25,
         ),
         # Instant-NGP sizes with NeRF sampling (64 stratified + 128 importance samples): a GPU preset.

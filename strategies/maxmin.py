@@ -197,7 +197,7 @@ class BalancedMaxMin(MaxMin):
         return self.select_terms(pool, k, rng, u, blocks)
 
     def unary(self, pool: PoolStats, u: np.ndarray | None) -> np.ndarray | None:
-        """The unary term before the balancing, from the normalised entropy (a variant's hook): as it is."""
+        """The unary term before the balancing, from u (normalised entropy or None): as it is."""
         return u
 
 
