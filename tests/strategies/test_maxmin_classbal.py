@@ -21,17 +21,21 @@ def test_weights_by_hand():
     assert rare_class_weights(pool, "x") == pytest.approx([np.sqrt(3)] * 4)
 
 
-def naive_classbal_terms(pool):
-    """The terms computed independently: loops for the class shares and the nearest-labelled distances."""
-    u, blocks = naive_terms(pool, True, True, True)
+def naive_rarity_weights(pool):
+    """w(x) = 1 / sqrt(s_c(x) + 1/C) by loops over the labelled regions and every region."""
     p = pool.class_probs
     n_cls = p.shape[1]
     mass = np.zeros(n_cls)
     for r in np.flatnonzero(pool.labelled):
         mass[int(np.argmax(p[r]))] += pool.sizes[r]
     share = mass / mass.sum()
-    u = u * np.array([1 / np.sqrt(share[int(np.argmax(p[r]))] + 1 / n_cls) for r in range(len(p))])
-    return naive_balance(pool, u, blocks)
+    return np.array([1 / np.sqrt(share[int(np.argmax(p[r]))] + 1 / n_cls) for r in range(len(p))])
+
+
+def naive_classbal_terms(pool):
+    """The terms computed independently: loops for the class shares and the nearest-labelled distances."""
+    u, blocks = naive_terms(pool, True, True, True)
+    return naive_balance(pool, u * naive_rarity_weights(pool), blocks)
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -4,21 +4,16 @@ against a brute force, and that it reads neither entropy nor centroids."""
 import numpy as np
 import pytest
 from test_maxmin_balanced import naive_balance
+from test_maxmin_classbal import naive_rarity_weights
 from test_strategies import make_pool, naive_best_pair, naive_greedy, naive_terms
 
 from semal_plugin.strategies.maxmin import RarityMaxMin
 
 
 def naive_rarity_terms(pool):
-    """The terms computed independently: a loop for the class shares, brute-force spreads."""
+    """The terms computed independently: loops for the class shares, brute-force spreads."""
     _, blocks = naive_terms(pool, False, True, False)
-    p = pool.class_probs
-    n_cls = p.shape[1]
-    mass = np.zeros(n_cls)
-    for r in np.flatnonzero(pool.labelled):
-        mass[int(np.argmax(p[r]))] += pool.sizes[r]
-    share = mass / mass.sum()
-    w = np.array([1 / np.sqrt(share[int(np.argmax(p[r]))] + 1 / n_cls) for r in range(len(p))])
+    w = naive_rarity_weights(pool)
     return naive_balance(pool, w / w.max(), blocks)
 
 
