@@ -15,10 +15,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from ..geometry.rays import pixel_rays_torch
 from ..scene import Scene
 from .base import TrainStats
+from .flat_adam import FlatAdam
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig
 
@@ -190,7 +192,7 @@ def semantic_smoothness(field: "VolumetricField", net, origins, dirs, depth, jit
     return (gate * unlabelled * (prob[:, 0] - prob[:, 1]).pow(2).sum(-1)).sum()
 
 
-_compiled_chunk_loss: dict = {}  # device type -> torch.compile(chunk_loss), made on first use
+_compiled: dict = {}  # (function name, device type) -> its torch.compile'd version, made on first use
 # On the CPU the compiled graph's kernels are called from C++ rather than a Python wrapper: ~0.5
 # ms of a ~9 ms fp32 fast-preset step (README, "Measured on a 2-core CPU"), no slower to compile.
 _COMPILE_OPTIONS = {"cpu": {"cpp_wrapper": True}}
@@ -203,27 +205,41 @@ def compiles(field: "VolumetricField") -> bool:
     return bool(field.config.compile) and not _compile_failed
 
 
-def _chunk_loss_fn(field: "VolumetricField"):
-    """chunk_loss, compiled with static shapes where `compiles(field)`."""
-    if not compiles(field):
-        return chunk_loss
-    kind = field.device.type
-    if kind not in _compiled_chunk_loss:
-        _compiled_chunk_loss[kind] = torch.compile(chunk_loss, dynamic=False, options=_COMPILE_OPTIONS.get(kind))
-    return _compiled_chunk_loss[kind]
+def _compiled_fn(fn, device: torch.device):
+    """fn compiled with static shapes for this kind of device (once per process)."""
+    key = (fn.__name__, device.type)
+    if key not in _compiled:
+        _compiled[key] = torch.compile(fn, dynamic=False, options=_COMPILE_OPTIONS.get(device.type))
+    return _compiled[key]
+
+
+def _compile_failed_once(e: Exception) -> None:
+    """Warn that compiling failed and train eager from now on (in this process)."""
+    global _compile_failed
+    first = (str(e).strip().splitlines() or [""])[0]
+    warnings.warn(
+        f"torch.compile failed ({type(e).__name__}: {first}); training runs eager (on the CPU it needs a "
+        "C++ compiler such as g++; --model-config.no-compile skips it)",
+        stacklevel=3,
+    )
+    _compile_failed = True
+
+
+def batch_counts(labels: torch.Tensor, depth: torch.Tensor | None) -> tuple:
+    """A batch's (rays, labelled rays, rays with depth), each at least 1: chunk_loss's normalisers."""
+    return (
+        len(labels),
+        (labels >= 0).sum().clamp(min=1),
+        (depth > 0).sum().clamp(min=1) if depth is not None else 1,
+    )
 
 
 def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
     """Forward and backward of one batch in ray chunks (field.train_chunk_samples) whose gradients
-    accumulate: the same loss and gradient as the whole batch at once, in less memory. Returns the
-    (detached) batch loss."""
-    global _compile_failed
+    accumulate in the parameters' .grad: the same loss and gradient as the whole batch at once, in
+    less memory. Each chunk compiled where `compiles(field)`. Returns the (detached) batch loss."""
     n = len(batch.rgb)
-    counts = (
-        n,
-        (batch.labels >= 0).sum().clamp(min=1),
-        (batch.depth > 0).sum().clamp(min=1) if batch.depth is not None else 1,
-    )
+    counts = batch_counts(batch.labels, batch.depth)
     per_chunk = field.train_chunk_samples
     chunk = max(1, per_chunk // field.samples_per_ray) if per_chunk else n
     total = torch.zeros((), device=field.device)
@@ -233,30 +249,81 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
         depth = batch.depth[rows] if batch.depth is not None else None
         rgb = batch.rgb[rows]
         args = (batch.origins[rows], batch.dirs[rows], band, field.train_draws(len(rgb)), rgb, batch.labels[rows], depth, counts)
-        fn = _chunk_loss_fn(field)
+        fn = _compiled_fn(chunk_loss, field.device) if compiles(field) else chunk_loss
         try:
             loss = fn(field, *args)
             loss.backward()  # inside: the compiled backward is built at its first call
         except Exception as e:  # noqa: BLE001 - no working compiler here: the same chunk, eager
             if fn is chunk_loss:
                 raise
-            first = (str(e).strip().splitlines() or [""])[0]
-            warnings.warn(
-                f"torch.compile failed ({type(e).__name__}: {first}); training runs eager (on the CPU it needs a "
-                "C++ compiler such as g++; --model-config.no-compile skips it)",
-                stacklevel=2,
-            )
-            _compile_failed = True
+            _compile_failed_once(e)
             loss = chunk_loss(field, *args)
             loss.backward()
         total += loss.detach()
     return total
 
 
+class _FieldLoss(nn.Module):
+    """chunk_loss as a module over the field's networks, so that torch.func.functional_call runs it
+    with the weights given as views of FlatAdam's flat tensor (whole_step_loss)."""
+
+    def __init__(self, field: "VolumetricField", opt: FlatAdam):
+        super().__init__()
+        self.field = field
+        self.networks = nn.ModuleDict(field.networks)
+        name_of = {id(p): name for name, p in self.named_parameters()}
+        self.names = [name_of[id(p)] for p in opt.params]
+        self.shapes, self.sizes = opt.shapes, opt.sizes
+
+    def forward(self, *args) -> torch.Tensor:
+        return chunk_loss(self.field, *args)
+
+
+def whole_step_loss(module: _FieldLoss, flat: torch.Tensor, origins, dirs, band, draws: dict, rgb, labels, depth):
+    """(loss, d loss / d flat) of a whole batch in one chunk, the networks' weights read from the
+    flat parameter tensor: forward and backward as one graph for torch.compile (whole_steps)."""
+    weights = {n: w.view(s) for n, w, s in zip(module.names, flat.split(module.sizes), module.shapes)}
+    args = (origins, dirs, band, draws, rgb, labels, depth, batch_counts(labels, depth))
+    loss = torch.func.functional_call(module, weights, args)
+    (grad,) = torch.autograd.grad(loss, flat)
+    return loss.detach(), grad
+
+
+def whole_steps(field: "VolumetricField", opt) -> bool:
+    """Whether a step's forward and backward run as one compiled graph (whole_step_loss) rather than
+    a compiled forward and a compiled backward per chunk: the field compiles, its optimiser is a
+    FlatAdam, a step's rays fit one chunk, and this torch traces torch.autograd.grad. One graph
+    leaves out the autograd engine and most of the per-step Python between the two (README,
+    "Measured on a 2-core CPU"); the same loss and gradient to float32 rounding."""
+    per_chunk = field.train_chunk_samples
+    one_chunk = not per_chunk or field.config.rays_per_step * field.samples_per_ray <= per_chunk
+    return (
+        compiles(field)
+        and isinstance(opt, FlatAdam)
+        and one_chunk
+        and hasattr(torch._dynamo.config, "trace_autograd_ops")
+    )
+
+
+def whole_step(field: "VolumetricField", module: _FieldLoss, opt: FlatAdam, batch: Batch) -> torch.Tensor:
+    """One batch's loss (detached), its gradient left in opt.flat.grad; eager where compiling fails."""
+    args = (batch.origins, batch.dirs, batch.band, field.train_draws(len(batch.rgb)), batch.rgb, batch.labels, batch.depth)
+    if compiles(field):
+        try:
+            with torch._dynamo.config.patch(trace_autograd_ops=True):
+                loss, opt.flat.grad = _compiled_fn(whole_step_loss, field.device)(module, opt.flat, *args)
+            return loss
+        except Exception as e:  # noqa: BLE001 - no working compiler here: the same step, eager
+            _compile_failed_once(e)
+    loss, opt.flat.grad = whole_step_loss(module, opt.flat, *args)
+    return loss
+
+
 def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
     """`steps` optimisation steps of `field`; TrainStats.rays_per_s counts these steps only."""
     cfg = field.config
     opt = field.optimizer()
+    loss_module = _FieldLoss(field, opt) if whole_steps(field, opt) else None
     for n in field.networks.values():
         n.train()
     t_start = time.perf_counter()
@@ -269,7 +336,8 @@ def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progre
             for g in opt.param_groups:
                 g["lr"] = lr * g.get("lr_scale", 1.0)
             opt.zero_grad(set_to_none=True)
-            loss = train_step(field, data.sample(cfg, field._gen))
+            batch = data.sample(cfg, field._gen)
+            loss = whole_step(field, loss_module, opt, batch) if loss_module is not None else train_step(field, batch)
             opt.step()
             field.step += 1
             if bar is not None and (i % 10 == 9 or i == steps - 1):

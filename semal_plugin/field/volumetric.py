@@ -38,6 +38,7 @@ from ..scene import Scene
 from ..errors import InputError
 from .base import TrainStats
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
+from .flat_adam import FlatAdam
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig, VolumetricRenderer, scene_bounds, scene_points
 from .trainer import TrainingData, train_steps
@@ -67,21 +68,20 @@ class VolumetricField(VolumetricRenderer):
             fine = self.build_network() if config.n_fine > 0 else None
         super().__init__(config, num_classes, near, far, bounds, grid, device, coarse, fine, seed)
         self.step = 0
-        self._optimizer: torch.optim.Optimizer | None = None
+        self._optimizer: torch.optim.Optimizer | FlatAdam | None = None
 
     @abstractmethod
     def build_network(self) -> nn.Module:
         """A new point network (the contract is in semal_plugin.field.renderer)."""
 
-    def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer:
-        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults); the fused
-        kernel where this torch has it for the device (one kernel instead of ~10 per tensor)."""
-        try:
-            return torch.optim.Adam(params, lr=self.config.lr, fused=True)
-        except (RuntimeError, TypeError, ValueError):
-            return torch.optim.Adam(params, lr=self.config.lr)
+    def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer | FlatAdam:
+        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults), over one
+        flat tensor of all the parameters (FlatAdam: the same update, one fused kernel)."""
+        if FlatAdam.supports(params):
+            return FlatAdam(params, self.config.lr)
+        return torch.optim.Adam(params, lr=self.config.lr)
 
-    def optimizer(self) -> torch.optim.Optimizer:
+    def optimizer(self) -> torch.optim.Optimizer | FlatAdam:
         if self._optimizer is None:
             self._optimizer = self.make_optimizer([p for n in self.networks.values() for p in n.parameters()])
         return self._optimizer

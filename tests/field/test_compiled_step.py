@@ -1,6 +1,7 @@
 """VolumetricConfig.compile: each training chunk (trainer.chunk_loss) under torch.compile computes
 the eager step's loss and gradients, to float32 rounding, from the same pre-drawn random numbers;
-where compilation fails, training warns once and goes on eager."""
+so does a whole step compiled as one graph (trainer.whole_step_loss), and its FlatAdam update; where
+compilation fails, training warns once and goes on eager."""
 
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here\nsecond line of the compiler's output")
 
-    monkeypatch.setattr(trainer, "_compiled_chunk_loss", {"cpu": broken})
+    monkeypatch.setattr(trainer, "_compiled", {("chunk_loss", "cpu"): broken})
     monkeypatch.setattr(trainer, "_compile_failed", False)  # restored after the test
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
@@ -75,3 +76,47 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
         warnings.simplefilter("error", UserWarning)
         _, again, _ = _one_step(SemanticNeRF, dataclasses.replace(cfg, compile=True), scene)
     assert torch.equal(again, eager_loss)
+
+
+def _one_whole_step(cfg, scene):
+    """Loss, flat gradient and flat parameters after one train_steps step of a freshly seeded field."""
+    field = SemanticNeRF.create(scene, cfg, CPU, seed=3)
+    data = field.prepare_training(scene, scene.labels[scene.train_ids])
+    stats = field.train_steps(data, 1)
+    opt = field.optimizer()
+    return field, stats.final_loss, opt.gradient().clone(), opt.flat.detach().clone()
+
+
+@pytest.mark.skipif(not (shutil.which("g++") or shutil.which("c++")), reason="torch.compile needs a C++ compiler on the CPU (scripts/setup.sh installs g++)")
+def test_a_whole_compiled_step_gives_the_eager_loss_gradient_and_update(tiny_scene_dir):
+    scene = load_scene("replica", tiny_scene_dir)
+    base = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
+    _, eager_loss, eager_grad, eager_params = _one_whole_step(base, scene)
+    field, loss, grad, params = _one_whole_step(dataclasses.replace(base, compile=True), scene)
+    assert trainer.whole_steps(field, field.optimizer())
+    assert not trainer.whole_steps(field, torch.optim.Adam(field.optimizer().params))  # not a FlatAdam
+    assert loss == pytest.approx(eager_loss, rel=1e-5)
+    assert torch.allclose(grad, eager_grad, rtol=1e-3, atol=1e-6 * eager_grad.abs().max().item())
+    # Adam's first step moves a weight by about +-lr whatever its gradient's size, and a gradient of
+    # ~1e-12 may round to either sign: compare the weights whose gradient is not tiny.
+    big = eager_grad.abs() > 1e-3 * eager_grad.abs().max()
+    assert torch.allclose(params[big], eager_params[big], atol=1e-6)
+    # The networks read the updated weights: the flat tensor is their storage.
+    first = next(field.networks["coarse"].parameters())
+    assert torch.equal(first.detach().reshape(-1), params[: first.numel()])
+
+
+def test_a_failing_whole_step_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("no C++ compiler here")
+
+    monkeypatch.setattr(trainer, "_compiled", {("whole_step_loss", "cpu"): broken})
+    monkeypatch.setattr(trainer, "_compile_failed", False)
+    scene = load_scene("replica", tiny_scene_dir)
+    cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
+    _, eager_loss, eager_grad, _ = _one_whole_step(cfg, scene)
+    with pytest.warns(UserWarning, match=r"^torch.compile failed \(RuntimeError: no C\+\+ compiler here\); training runs eager"):
+        field, loss, grad, _ = _one_whole_step(dataclasses.replace(cfg, compile=True), scene)
+    assert not trainer.compiles(field)
+    assert loss == pytest.approx(eager_loss, rel=1e-6)
+    assert torch.allclose(grad, eager_grad, rtol=1e-5, atol=1e-7 * eager_grad.abs().max().item())
