@@ -20,7 +20,7 @@ from torch import nn
 from ..geometry.rays import pixel_rays_torch
 from ..scene import Scene
 from .base import TrainStats
-from .flat_adam import FlatAdam
+from .flat_adam import FlatAdam, adam_update
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig
 
@@ -45,7 +45,7 @@ class Batch:
 class TrainingData:
     """The training frames on the device, and the ray samplers over them."""
 
-    MARCH_AHEAD = 32  # steps whose rays are marched together where there is no table
+    AHEAD = 32  # steps whose pixels are drawn, and rays gathered or marched, together (sample)
 
     def __init__(
         self, scene: Scene, labels: np.ndarray, device: torch.device, grid: OccupancyGrid | None, runs: int, rays_to_draw: int
@@ -76,10 +76,10 @@ class TrainingData:
         # 1.5M rays, 0.6M pixels), every pixel's ray, band, colour and depth go into one table
         # once, so that a step draws its rays with one gather instead of tens of small kernels.
         # Larger scenes (the paper's 180 frames at 320x240: 13.8M pixels) march only the rays they
-        # draw, MARCH_AHEAD steps at a time: marching every pixel would cost more than the fit.
+        # draw, AHEAD steps at a time: marching every pixel would cost more than the fit.
         self.grid, self.near, self.far, self.runs = grid, scene.near, scene.far, runs
         self.table = None
-        self._ahead: list = []  # marched steps not handed out yet (no table)
+        self._ahead: list[Batch] = []  # drawn steps not handed out yet
         n_pixels = n * h * w
         if grid is not None and n_pixels <= rays_to_draw and n_pixels * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES:
             all_px = torch.arange(n_pixels, device=device)
@@ -91,21 +91,16 @@ class TrainingData:
                 rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
             self.table = torch.cat(rows)
 
-    def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
-        """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
-        out = [self.images[flat].to(torch.float32) / 255.0]
-        if self.depths is not None:
-            out.append(self.depths[flat][:, None])
-        return out
-
     def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World rays through flat pixel indices (frame * H * W + v * W + u)."""
         f = flat // (self.h * self.w)
         pix = flat % (self.h * self.w)
         return pixel_rays_torch(self.K[f], self.c2w[f], pix % self.w, pix // self.w)
 
-    def pixels(self, cfg: VolumetricConfig, gen: torch.Generator) -> torch.Tensor:
-        """One step's flat pixel indices: rays from any pixel, then rays from labelled ones."""
+    def pixels(self, cfg: VolumetricConfig, gen: torch.Generator, steps: int) -> torch.Tensor:
+        """`steps` steps' flat pixel indices [steps, rays_per_step]: in each, rays from any pixel
+        (from images_per_step random frames where set), then rays from labelled ones (uniform over
+        their classes where class_balanced). Each kind is drawn for all the steps at once."""
         dev = self.labels.device
         r = cfg.rays_per_step
         n_lab = int(round(cfg.labelled_ray_fraction * r)) if len(self.labelled) else 0
@@ -113,48 +108,57 @@ class TrainingData:
         hw = self.h * self.w
         if cfg.images_per_step > 0:
             k = min(cfg.images_per_step, n_any) if n_any else 0
-            frames = torch.randint(self.n, (k,), generator=gen, device=dev)
-            frames = frames.repeat_interleave(-(-n_any // max(k, 1)))[:n_any]
-            flat = frames * hw + torch.randint(hw, (n_any,), generator=gen, device=dev)
+            frames = torch.randint(self.n, (steps, k), generator=gen, device=dev)
+            frames = frames.repeat_interleave(-(-n_any // max(k, 1)), dim=1)[:, :n_any]
+            flat = frames * hw + torch.randint(hw, (steps, n_any), generator=gen, device=dev)
         else:
-            flat = torch.randint(self.n * hw, (n_any,), generator=gen, device=dev)
+            flat = torch.randint(self.n * hw, (steps, n_any), generator=gen, device=dev)
         if n_lab:
             if cfg.class_balanced:
-                c = torch.randint(len(self.class_counts), (n_lab,), generator=gen, device=dev)
-                u = torch.rand(n_lab, generator=gen, device=dev)
+                c = torch.randint(len(self.class_counts), (steps, n_lab), generator=gen, device=dev)
+                u = torch.rand((steps, n_lab), generator=gen, device=dev)
                 pos = self.class_starts[c] + (u * self.class_counts[c]).long().clamp(max=self.class_counts[c] - 1)
             else:
-                pos = torch.randint(len(self.labelled), (n_lab,), generator=gen, device=dev)
-            flat = torch.cat([flat, self.labelled[pos]])
+                pos = torch.randint(len(self.labelled), (steps, n_lab), generator=gen, device=dev)
+            flat = torch.cat([flat, self.labelled[pos]], 1)
         return flat
 
     def sample(self, cfg: VolumetricConfig, gen: torch.Generator) -> Batch:
-        if self.table is not None:
-            flat = self.pixels(cfg, gen)
-            row = self.table.index_select(0, flat)  # one gather: ray, band, colour, depth
-            k = self.runs
-            o, d, t0, t1, rgb, depth = (
-                p.contiguous() for p in row.split([3, 3, k, k, 3, 1 if self.depths is not None else 0], 1)
-            )
-            depth = depth[:, 0] if self.depths is not None else None
-            return Batch(o, d, rgb, self.labels[flat], depth, (t0, t1))
-        if self.grid is None:
-            flat = self.pixels(cfg, gen)
-            return self._batch(flat, *self.rays(flat), None)
+        """The next step's batch. The pixels of AHEAD steps are drawn together, and their rays
+        gathered from the table or marched through the grid together: each of these costs per
+        call, not per ray (~0.5 ms of a ~8 ms fast-preset step when drawn step by step)."""
         if not self._ahead:
-            # The march costs per pass, not per ray: march the rays of MARCH_AHEAD steps at once
-            # (their pixels drawn now, in order) and hand them out one step at a time.
-            flats = [self.pixels(cfg, gen) for _ in range(self.MARCH_AHEAD)]
-            o, d = self.rays(torch.cat(flats))
-            t0, t1, _ = self.grid.bands(o, d, self.near, self.far, self.runs)
-            sizes = [len(f) for f in flats]
-            self._ahead = list(zip(flats, *(x.split(sizes) for x in (o, d, t0, t1))))[::-1]
-        flat, o, d, t0, t1 = self._ahead.pop()
-        return self._batch(flat, o, d, (t0, t1))
+            self._ahead = self._draw_ahead(cfg, gen)[::-1]
+        return self._ahead.pop()
 
-    def _batch(self, flat: torch.Tensor, o: torch.Tensor, d: torch.Tensor, band) -> Batch:
+    def _draw_ahead(self, cfg: VolumetricConfig, gen: torch.Generator) -> list[Batch]:
+        flats = self.pixels(cfg, gen, self.AHEAD)
+        labels = self.labels[flats]
+        if self.table is not None:
+            rows = self.table[flats]  # one gather: ray, band, colour, depth of every step
+            k = self.runs
+            parts = rows.split([3, 3, k, k, 3, 1 if self.depths is not None else 0], 2)
+            o, d, t0, t1, rgb, depth = (p.unbind(0) for p in parts)
+            depth = [x[:, 0] for x in depth] if self.depths is not None else [None] * self.AHEAD
+            return [Batch(*step[:5], (step[5], step[6])) for step in zip(o, d, rgb, labels, depth, t0, t1)]
+        flat = flats.reshape(-1)
+        o, d = self.rays(flat)
+        band = self.grid.bands(o, d, self.near, self.far, self.runs)[:2] if self.grid is not None else None
+        rgb = self.images[flat].to(torch.float32) / 255.0
         depth = self.depths[flat] if self.depths is not None else None
-        return Batch(o, d, self.images[flat].to(torch.float32) / 255.0, self.labels[flat], depth, band)
+
+        def per_step(x):
+            return x.view(self.AHEAD, -1, *x.shape[1:]).unbind(0) if x is not None else [None] * self.AHEAD
+
+        bands = zip(per_step(band[0]), per_step(band[1])) if band is not None else [None] * self.AHEAD
+        return [Batch(*step) for step in zip(per_step(o), per_step(d), per_step(rgb), labels.unbind(0), per_step(depth), bands)]
+
+    def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
+        """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
+        out = [self.images[flat].to(torch.float32) / 255.0]
+        if self.depths is not None:
+            out.append(self.depths[flat][:, None])
+        return out
 
 
 def chunk_loss(
@@ -265,7 +269,7 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
 
 class _FieldLoss(nn.Module):
     """chunk_loss as a module over the field's networks, so that torch.func.functional_call runs it
-    with the weights given as views of FlatAdam's flat tensor (whole_step_loss)."""
+    with the weights given as views of FlatAdam's flat tensor (whole_step_graph)."""
 
     def __init__(self, field: "VolumetricField", opt: FlatAdam):
         super().__init__()
@@ -279,22 +283,25 @@ class _FieldLoss(nn.Module):
         return chunk_loss(self.field, *args)
 
 
-def whole_step_loss(module: _FieldLoss, flat: torch.Tensor, origins, dirs, band, draws: dict, rgb, labels, depth):
-    """(loss, d loss / d flat) of a whole batch in one chunk, the networks' weights read from the
-    flat parameter tensor: forward and backward as one graph for torch.compile (whole_steps)."""
+def whole_step_graph(module: _FieldLoss, opt_state: tuple, flush: bool, origins, dirs, band, draws: dict, rgb, labels, depth):
+    """One optimisation step of a whole batch in one chunk, for torch.compile as one graph: the
+    loss with the networks' weights read from FlatAdam's flat tensor, its gradient, and Adam's
+    update (flat_adam.adam_update) of `opt_state` (FlatAdam.state()). Returns the loss."""
+    flat = opt_state[0]
     weights = {n: w.view(s) for n, w, s in zip(module.names, flat.split(module.sizes), module.shapes)}
     args = (origins, dirs, band, draws, rgb, labels, depth, batch_counts(labels, depth))
     loss = torch.func.functional_call(module, weights, args)
     (grad,) = torch.autograd.grad(loss, flat)
-    return loss.detach(), grad
+    adam_update(flat, grad, *opt_state[1:], flush_denormals=flush)
+    return loss.detach()
 
 
 def whole_steps(field: "VolumetricField", opt) -> bool:
-    """Whether a step's forward and backward run as one compiled graph (whole_step_loss) rather than
-    a compiled forward and a compiled backward per chunk: the field compiles, its optimiser is a
-    FlatAdam, a step's rays fit one chunk, and this torch traces torch.autograd.grad. One graph
-    leaves out the autograd engine and most of the per-step Python between the two (README,
-    "Measured on a 2-core CPU"); the same loss and gradient to float32 rounding."""
+    """Whether a step runs as one compiled graph (whole_step_graph) rather than a compiled forward
+    and a compiled backward per chunk and an eager optimiser step: the field compiles, its
+    optimiser is a FlatAdam, a step's rays fit one chunk, and this torch traces
+    torch.autograd.grad. One graph leaves out the autograd engine and the Python between the parts
+    (README, "Measured on a 2-core CPU"); the same loss, gradient and update to float32 rounding."""
     per_chunk = field.train_chunk_samples
     one_chunk = not per_chunk or field.config.rays_per_step * field.samples_per_ray <= per_chunk
     return (
@@ -306,17 +313,17 @@ def whole_steps(field: "VolumetricField", opt) -> bool:
 
 
 def whole_step(field: "VolumetricField", module: _FieldLoss, opt: FlatAdam, batch: Batch) -> torch.Tensor:
-    """One batch's loss (detached), its gradient left in opt.flat.grad; eager where compiling fails."""
+    """One optimisation step of `batch` (whole_step_graph), compiled; eager where compiling fails.
+    Returns the (detached) loss."""
     args = (batch.origins, batch.dirs, batch.band, field.train_draws(len(batch.rgb)), batch.rgb, batch.labels, batch.depth)
+    state = (opt.flat, *opt.state()[1:])  # the leaf itself: the gradient is taken with respect to it
     if compiles(field):
         try:
             with torch._dynamo.config.patch(trace_autograd_ops=True):
-                loss, opt.flat.grad = _compiled_fn(whole_step_loss, field.device)(module, opt.flat, *args)
-            return loss
+                return _compiled_fn(whole_step_graph, field.device)(module, state, opt.flush_denormals, *args)
         except Exception as e:  # noqa: BLE001 - no working compiler here: the same step, eager
             _compile_failed_once(e)
-    loss, opt.flat.grad = whole_step_loss(module, opt.flat, *args)
-    return loss
+    return whole_step_graph(module, state, opt.flush_denormals, *args)
 
 
 def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
@@ -337,8 +344,11 @@ def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progre
                 g["lr"] = lr * g.get("lr_scale", 1.0)
             opt.zero_grad(set_to_none=True)
             batch = data.sample(cfg, field._gen)
-            loss = whole_step(field, loss_module, opt, batch) if loss_module is not None else train_step(field, batch)
-            opt.step()
+            if loss_module is not None:
+                loss = whole_step(field, loss_module, opt, batch)
+            else:
+                loss = train_step(field, batch)
+                opt.step()
             field.step += 1
             if bar is not None and (i % 10 == 9 or i == steps - 1):
                 loss_value = float(loss)

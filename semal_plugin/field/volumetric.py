@@ -78,7 +78,7 @@ class VolumetricField(VolumetricRenderer):
         """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults), over one
         flat tensor of all the parameters (FlatAdam: the same update, one fused kernel)."""
         if FlatAdam.supports(params):
-            return FlatAdam(params, self.config.lr)
+            return FlatAdam(params, self.config.lr, flush_denormals=self.config.flush_denormal_grads)
         return torch.optim.Adam(params, lr=self.config.lr)
 
     def optimizer(self) -> torch.optim.Optimizer | FlatAdam:

@@ -1,6 +1,6 @@
 """VolumetricConfig.compile: each training chunk (trainer.chunk_loss) under torch.compile computes
 the eager step's loss and gradients, to float32 rounding, from the same pre-drawn random numbers;
-so does a whole step compiled as one graph (trainer.whole_step_loss), and its FlatAdam update; where
+so does a whole step compiled as one graph (trainer.whole_step_graph), and its FlatAdam update; where
 compilation fails, training warns once and goes on eager."""
 
 from __future__ import annotations
@@ -79,12 +79,13 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
 
 
 def _one_whole_step(cfg, scene):
-    """Loss, flat gradient and flat parameters after one train_steps step of a freshly seeded field."""
+    """Loss, flat gradient and flat parameters after one train_steps step of a freshly seeded field
+    (the gradient read from Adam's first moment, which its first step sets to (1 - beta1) x it)."""
     field = SemanticNeRF.create(scene, cfg, CPU, seed=3)
     data = field.prepare_training(scene, scene.labels[scene.train_ids])
     stats = field.train_steps(data, 1)
     opt = field.optimizer()
-    return field, stats.final_loss, opt.gradient().clone(), opt.flat.detach().clone()
+    return field, stats.final_loss, opt.exp_avg / 0.1, opt.flat.detach().clone()
 
 
 @pytest.mark.skipif(not (shutil.which("g++") or shutil.which("c++")), reason="torch.compile needs a C++ compiler on the CPU (scripts/setup.sh installs g++)")
@@ -110,7 +111,7 @@ def test_a_failing_whole_step_compile_warns_and_trains_eager(tiny_scene_dir, mon
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here")
 
-    monkeypatch.setattr(trainer, "_compiled", {("whole_step_loss", "cpu"): broken})
+    monkeypatch.setattr(trainer, "_compiled", {("whole_step_graph", "cpu"): broken})
     monkeypatch.setattr(trainer, "_compile_failed", False)
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")

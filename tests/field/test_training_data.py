@@ -50,7 +50,7 @@ def test_batches_from_the_table_equal_the_per_step_path(field_and_scene, monkeyp
     monkeypatch.setattr(trainer, "TABLE_MAX_BYTES", 0)  # a scene too large for the table
     per_step = field.prepare_training(scene, labels)
     assert with_table.table is not None and per_step.table is None
-    n = trainer.TrainingData.MARCH_AHEAD + 3  # across a block of steps marched together
+    n = trainer.TrainingData.AHEAD + 3  # across a block of steps drawn together
     for a, b in zip(_batches(with_table, cfg, n), _batches(per_step, cfg, n)):
         for name in ("origins", "dirs", "rgb", "labels", "depth"):
             assert torch.equal(getattr(a, name), getattr(b, name)), name
