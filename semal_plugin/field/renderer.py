@@ -78,7 +78,8 @@ class VolumetricConfig(FieldConfig):
     # to 0 while training. Softmax cross-entropy underflows into such denormals once logits are
     # confident, and x86 kernels that touch them run many times slower (flush-to-zero is a
     # per-thread CPU mode that torch's intra-op threads do not get); no gradient changes by more
-    # than 1.2e-38.
+    # than 1.2e-38. The default optimiser (FlatAdam) flushes Adam's moments below it too: the first
+    # moment of a weight whose gradient stays 0 decays into that range.
     flush_denormal_grads: bool = False
     # Point network under bfloat16 autocast: "auto" = only where bf16 is native and so faster than
     # float32 (CPUs with AMX, CUDA GPUs with bf16 tensor cores: native_bf16), else float32.

@@ -16,8 +16,9 @@ adapters. An adapter of this kind writes only its network and its presets:
 `create(scene, config, device, seed)` takes a config instance: a preset (`MyField.preset("fast")`)
 or any variation of it (`dataclasses.replace(MyField.preset("fast"), steps=10)`). The network
 contract is `semal_plugin.field.renderer`'s; `self.bounds` ([2,3] world box) is known before
-`build_network` runs. Optional hook: `make_optimizer(params)` (default: Adam at config.lr; a
-param group may carry "lr_scale", which the lr schedule multiplies in).
+`build_network` runs. Optional hook: `make_optimizer(params)` (default: Adam at config.lr over one
+flat tensor of the parameters, field/flat_adam.py; a torch optimiser's param group may carry
+"lr_scale", which the lr schedule multiplies in).
 
 The parts: rendering (field/renderer.py), training (field/trainer.py: seeded ray sampling, losses,
 schedule, progress), files (field/checkpoint.py: checkpoints and ONNX export).

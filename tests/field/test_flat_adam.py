@@ -69,3 +69,26 @@ def test_mixed_dtypes_cannot_share_one_tensor():
     a = nn.Parameter(torch.zeros(3))
     b = nn.Parameter(torch.zeros(3, dtype=torch.float64))
     assert FlatAdam.supports([a]) and not FlatAdam.supports([a, b]) and not FlatAdam.supports([])
+
+
+def test_flushing_sets_exactly_the_denormal_moments_to_zero():
+    tiny = torch.finfo(torch.float32).tiny
+    out = {}
+    for flush in (False, True):
+        net = _net(0)
+        opt = FlatAdam(list(net.parameters()), lr=0.01, flush_denormals=flush)
+        grad = torch.zeros_like(opt.flat)
+        grad[:3] = torch.tensor([1.0, 1e-3, 0.0])
+        for _ in range(3):
+            opt.flat.grad = grad.clone()
+            opt.step()
+        opt.exp_avg[3:6] = torch.tensor([tiny / 4, -tiny / 2, tiny * 2])  # denormal, denormal, normal
+        opt.exp_avg_sq[3:6] = torch.tensor([tiny / 8, tiny * 4, 0.0])
+        opt.flat.grad = grad.clone()
+        opt.step()
+        out[flush] = (opt.exp_avg[:6].clone(), opt.exp_avg_sq[:6].clone())
+    kept, flushed = out[False], out[True]
+    assert kept[0][3] != 0 and kept[0][4] != 0 and kept[1][3] != 0  # they stayed denormal
+    assert flushed[0][3:5].tolist() == [0.0, 0.0] and flushed[0][5] == kept[0][5]
+    assert flushed[1][3] == 0.0 and flushed[1][4] == kept[1][4]
+    assert torch.equal(flushed[0][:3], kept[0][:3]) and torch.equal(flushed[1][:3], kept[1][:3])
