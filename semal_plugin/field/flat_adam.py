@@ -79,10 +79,10 @@ class FlatAdam:
         return self.flat.grad
 
     def state(self) -> tuple[torch.Tensor, ...]:
-        """The tensors adam_update changes or reads besides the gradient, lr set from param_groups."""
+        """(exp_avg, exp_avg_sq, step, lr): what adam_update changes or reads besides the weights and
+        the gradient, lr set from param_groups."""
         self.lr.fill_(self.param_groups[0]["lr"])
-        return self.flat.detach(), self.exp_avg, self.exp_avg_sq, self.step_count, self.lr
+        return self.exp_avg, self.exp_avg_sq, self.step_count, self.lr
 
     def step(self) -> None:
-        flat, exp_avg, exp_avg_sq, step, lr = self.state()
-        adam_update(flat, self.gradient(), exp_avg, exp_avg_sq, step, lr, flush_denormals=self.flush_denormals)
+        adam_update(self.flat.detach(), self.gradient(), *self.state(), flush_denormals=self.flush_denormals)

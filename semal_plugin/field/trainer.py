@@ -91,6 +91,13 @@ class TrainingData:
                 rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
             self.table = torch.cat(rows)
 
+    def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
+        """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
+        out = [self.images[flat].to(torch.float32) / 255.0]
+        if self.depths is not None:
+            out.append(self.depths[flat][:, None])
+        return out
+
     def rays(self, flat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World rays through flat pixel indices (frame * H * W + v * W + u)."""
         f = flat // (self.h * self.w)
@@ -152,13 +159,6 @@ class TrainingData:
 
         bands = zip(per_step(band[0]), per_step(band[1])) if band is not None else [None] * self.AHEAD
         return [Batch(*step) for step in zip(per_step(o), per_step(d), per_step(rgb), labels.unbind(0), per_step(depth), bands)]
-
-    def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
-        """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
-        out = [self.images[flat].to(torch.float32) / 255.0]
-        if self.depths is not None:
-            out.append(self.depths[flat][:, None])
-        return out
 
 
 def chunk_loss(
@@ -283,16 +283,15 @@ class _FieldLoss(nn.Module):
         return chunk_loss(self.field, *args)
 
 
-def whole_step_graph(module: _FieldLoss, opt_state: tuple, flush: bool, origins, dirs, band, draws: dict, rgb, labels, depth):
+def whole_step_graph(module: _FieldLoss, flat, adam_state: tuple, flush: bool, origins, dirs, band, draws: dict, rgb, labels, depth):
     """One optimisation step of a whole batch in one chunk, for torch.compile as one graph: the
     loss with the networks' weights read from FlatAdam's flat tensor, its gradient, and Adam's
-    update (flat_adam.adam_update) of `opt_state` (FlatAdam.state()). Returns the loss."""
-    flat = opt_state[0]
+    update (flat_adam.adam_update) of `flat` and `adam_state` (FlatAdam.state()). Returns the loss."""
     weights = {n: w.view(s) for n, w, s in zip(module.names, flat.split(module.sizes), module.shapes)}
     args = (origins, dirs, band, draws, rgb, labels, depth, batch_counts(labels, depth))
     loss = torch.func.functional_call(module, weights, args)
     (grad,) = torch.autograd.grad(loss, flat)
-    adam_update(flat, grad, *opt_state[1:], flush_denormals=flush)
+    adam_update(flat, grad, *adam_state, flush_denormals=flush)
     return loss.detach()
 
 
@@ -316,14 +315,14 @@ def whole_step(field: "VolumetricField", module: _FieldLoss, opt: FlatAdam, batc
     """One optimisation step of `batch` (whole_step_graph), compiled; eager where compiling fails.
     Returns the (detached) loss."""
     args = (batch.origins, batch.dirs, batch.band, field.train_draws(len(batch.rgb)), batch.rgb, batch.labels, batch.depth)
-    state = (opt.flat, *opt.state()[1:])  # the leaf itself: the gradient is taken with respect to it
+    state = opt.state()
     if compiles(field):
         try:
             with torch._dynamo.config.patch(trace_autograd_ops=True):
-                return _compiled_fn(whole_step_graph, field.device)(module, state, opt.flush_denormals, *args)
+                return _compiled_fn(whole_step_graph, field.device)(module, opt.flat, state, opt.flush_denormals, *args)
         except Exception as e:  # noqa: BLE001 - no working compiler here: the same step, eager
             _compile_failed_once(e)
-    return whole_step_graph(module, state, opt.flush_denormals, *args)
+    return whole_step_graph(module, opt.flat, state, opt.flush_denormals, *args)
 
 
 def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
