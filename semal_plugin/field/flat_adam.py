@@ -13,10 +13,10 @@ def adam_update(flat, grad, exp_avg, exp_avg_sq, step, lr, betas=(0.9, 0.999), e
     """One Adam step in place (torch.optim.Adam's formula: Kingma & Ba's, with its bias corrections),
     as tensor operations that torch.compile fuses into one kernel. `step` and `lr` are float64
     tensors of one element, so that a compiled graph takes new values without recompiling (of
-    shape [1], not 0-d: torch 2.13's compiled CPU graph lost the in-place step += 1 of a 0-d one). flush_denormals: the first moment
-    of a weight whose gradient stays 0 decays by beta1 a step into float32's denormal range, where
-    the x86 kernel that reads it runs ~10x slower (VolumetricConfig.flush_denormal_grads); such
-    moments, below 1.2e-38, are set to 0."""
+    shape [1], not 0-d: torch 2.13's compiled CPU graph lost the in-place step += 1 of a 0-d one).
+    flush_denormals: the first moment of a weight whose gradient stays 0 decays by beta1 a step into
+    float32's denormal range, where the x86 kernel that reads it runs ~10x slower
+    (VolumetricConfig.flush_denormal_grads); such moments, below 1.2e-38, are set to 0."""
     beta1, beta2 = betas
     with torch.no_grad():
         step.add_(1)
@@ -34,9 +34,9 @@ def adam_update(flat, grad, exp_avg, exp_avg_sq, step, lr, betas=(0.9, 0.999), e
 class FlatAdam:
     """Adam (Semantic-NeRF's: betas 0.9 / 0.999, eps 1e-8, torch's defaults) over one flat tensor,
     `flat`, of which each parameter becomes a view. Adam is elementwise, so this is the update of
-    Adam over the separate tensors (to float32 rounding), but in one kernel, where the small
-    fast-preset networks paid ~0.5 ms a step for torch's per-tensor loop (README, "Measured on a
-    2-core CPU"); and a compiled training step takes the whole update into its graph
+    Adam over the separate tensors (to float32 rounding), in a few operations over one tensor where
+    the small fast-preset networks paid ~0.5 ms a step for torch's loop over 20 (README, "Measured
+    on a 2-core CPU"); a compiled training step takes it into its graph as one fused kernel
     (trainer.whole_step_graph). Eager training leaves its gradients in each parameter's .grad, and
     `step` gathers them.
 

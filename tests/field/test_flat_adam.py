@@ -1,6 +1,6 @@
 """FlatAdam, the default optimiser of the built-in fields: Adam over one flat tensor of which every
 parameter is a view gives the update of torch's Adam over the separate tensors (to float32 rounding:
-the fused kernel's vector lanes fall on other elements)."""
+the same formula, its operations grouped differently)."""
 
 from __future__ import annotations
 
