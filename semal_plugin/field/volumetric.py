@@ -76,11 +76,15 @@ class VolumetricField(VolumetricRenderer):
         """A new point network (the contract is in semal_plugin.field.renderer)."""
 
     def make_optimizer(self, params: list[nn.Parameter]) -> torch.optim.Optimizer | FlatAdam:
-        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults), over one
-        flat tensor of all the parameters (FlatAdam: the same update, one fused kernel)."""
+        """Adam at config.lr (Semantic-NeRF: betas 0.9/0.999, eps 1e-8, torch's defaults): over one
+        flat tensor of all the parameters where they are float32 on one device (FlatAdam, the same
+        update to float32 rounding), else torch's."""
         if FlatAdam.supports(params):
             return FlatAdam(params, self.config.lr, flush_denormals=self.config.flush_denormal_grads)
-        return torch.optim.Adam(params, lr=self.config.lr)
+        try:  # fused where this torch has the kernel for these parameters
+            return torch.optim.Adam(params, lr=self.config.lr, fused=True)
+        except (RuntimeError, TypeError, ValueError):
+            return torch.optim.Adam(params, lr=self.config.lr)
 
     def optimizer(self) -> torch.optim.Optimizer | FlatAdam:
         if self._optimizer is None:
