@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-_FLT_MIN = float(torch.finfo(torch.float32).tiny)
+from .renderer import flush_denormals as _flush
 
 
 def adam_update(flat, grad, exp_avg, exp_avg_sq, step, lr, betas=(0.9, 0.999), eps=1e-8, flush_denormals=False):
@@ -23,8 +23,8 @@ def adam_update(flat, grad, exp_avg, exp_avg_sq, step, lr, betas=(0.9, 0.999), e
         exp_avg.lerp_(grad, 1 - beta1)
         exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
         if flush_denormals:
-            exp_avg.copy_(torch.where(exp_avg.abs() < _FLT_MIN, 0.0, exp_avg))
-            exp_avg_sq.copy_(torch.where(exp_avg_sq < _FLT_MIN, 0.0, exp_avg_sq))
+            exp_avg.copy_(_flush(exp_avg))
+            exp_avg_sq.copy_(_flush(exp_avg_sq))
         # the bias corrections in float64, then float32 like the tensors (as torch's Adam does)
         step_size = (lr / (1 - beta1**step)).to(flat.dtype)
         denom = (exp_avg_sq.sqrt() / (1 - beta2**step).sqrt().to(flat.dtype)).add_(eps)
