@@ -140,25 +140,24 @@ class TrainingData:
 
     def _draw_ahead(self, cfg: VolumetricConfig, gen: torch.Generator) -> list[Batch]:
         flats = self.pixels(cfg, gen, self.AHEAD)
-        labels = self.labels[flats]
-        if self.table is not None:
-            rows = self.table[flats]  # one gather: ray, band, colour, depth of every step
-            k = self.runs
-            parts = rows.split([3, 3, k, k, 3, 1 if self.depths is not None else 0], 2)
-            o, d, t0, t1, rgb, depth = (p.unbind(0) for p in parts)
-            depth = [x[:, 0] for x in depth] if self.depths is not None else [None] * self.AHEAD
-            return [Batch(*step[:5], (step[5], step[6])) for step in zip(o, d, rgb, labels, depth, t0, t1)]
         flat = flats.reshape(-1)
-        o, d = self.rays(flat)
-        band = self.grid.bands(o, d, self.near, self.far, self.runs)[:2] if self.grid is not None else None
-        rgb = self.images[flat].to(torch.float32) / 255.0
-        depth = self.depths[flat] if self.depths is not None else None
+        if self.table is not None:
+            row = self.table[flat]  # one gather: ray, band, colour, depth of every step
+            k = self.runs
+            o, d, t0, t1, rgb, depth = row.split([3, 3, k, k, 3, 1 if self.depths is not None else 0], 1)
+            band, depth = (t0, t1), (depth[:, 0] if self.depths is not None else None)
+        else:
+            o, d = self.rays(flat)
+            band = self.grid.bands(o, d, self.near, self.far, self.runs)[:2] if self.grid is not None else None
+            rgb = self.images[flat].to(torch.float32) / 255.0
+            depth = self.depths[flat] if self.depths is not None else None
 
         def per_step(x):
             return x.view(self.AHEAD, -1, *x.shape[1:]).unbind(0) if x is not None else [None] * self.AHEAD
 
         bands = zip(per_step(band[0]), per_step(band[1])) if band is not None else [None] * self.AHEAD
-        return [Batch(*step) for step in zip(per_step(o), per_step(d), per_step(rgb), labels.unbind(0), per_step(depth), bands)]
+        labels = self.labels[flats].unbind(0)
+        return [Batch(*step) for step in zip(per_step(o), per_step(d), per_step(rgb), labels, per_step(depth), bands)]
 
 
 def chunk_loss(
