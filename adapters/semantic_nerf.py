@@ -26,6 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from semal_plugin.field import VolumetricConfig, VolumetricField
+from semal_plugin.field.layers import linear
 
 
 @dataclass(frozen=True)
@@ -109,16 +110,19 @@ class SemanticNeRFNet(nn.Module):
         r, s, _ = points.shape
         x = band_major_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
         h = x
+        # The 6,144-row GEMMs of a fast step go through layers.linear: on the CPU their weight
+        # gradients as one GEMM per thread, summed (float32 rounding apart, the same values; ~4%
+        # of a step on 2 threads).
         for i, layer in enumerate(self.pts_linears):
             reads_x = i == 0 or i - 1 in self.cfg.skips  # its first in_pts columns read the embedding
             weight = band_major_weight(layer.weight, self.pts_columns, x.shape[1]) if reads_x else layer.weight
-            h = F.relu(F.linear(h, weight, layer.bias), inplace=True)
+            h = F.relu(linear(h, weight, layer.bias), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
         # The three layers reading the trunk output (density, feature, semantic hidden) run as one
         # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
         heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
-        z = F.linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
+        z = linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
         sigma, feature, sem = z.split([1, self.cfg.width, self.cfg.semantic_width], 1)  # one backward cat
         sigma = sigma.reshape(r, s)
         logits = self.semantic_linear[2](F.relu(sem)).reshape(r, s, -1)
@@ -127,7 +131,7 @@ class SemanticNeRFNet(nn.Module):
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
         d = band_major_encoding(viewdirs, self.cfg.dir_freqs)
         per_ray = F.linear(d, band_major_weight(wd, self.dir_columns, d.shape[1]), self.views_linear.bias)
-        hv = F.relu(F.linear(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
+        hv = F.relu(linear(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
         rgb = torch.sigmoid(self.rgb_linear(hv))
         return sigma, rgb, logits
 
