@@ -39,6 +39,11 @@ class SemanticNeRFConfig(VolumetricConfig):
     skips: tuple[int, ...] = (4,)  # re-concatenate the encoded input after these layer indices
     rgb_width: int = 128  # view branch: (width + dir enc) -> rgb_width -> 3
     semantic_width: int = 128  # semantic head: width -> semantic_width -> C
+    # CPU training: the trunk's, heads' and view branch's weight gradients as one GEMM per thread
+    # over blocks of rows, summed (layers.linear; the same values to float32 rounding). On the
+    # 2-core CPU: ~4% of a `fast` fp32 step and 8-17% in bf16, but 13-17% slower at `paper`'s 256
+    # widths (README, "Where the step's time goes now"), so only `fast` turns it on.
+    split_k: bool = False
 
 
 def _frequency_matrix(n_freqs: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
@@ -110,19 +115,17 @@ class SemanticNeRFNet(nn.Module):
         r, s, _ = points.shape
         x = band_major_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
         h = x
-        # The 6,144-row GEMMs of a fast step go through layers.linear: on the CPU their weight
-        # gradients as one GEMM per thread, summed (float32 rounding apart, the same values; ~4%
-        # of a step on 2 threads).
+        lin = linear if self.cfg.split_k else F.linear
         for i, layer in enumerate(self.pts_linears):
             reads_x = i == 0 or i - 1 in self.cfg.skips  # its first in_pts columns read the embedding
             weight = band_major_weight(layer.weight, self.pts_columns, x.shape[1]) if reads_x else layer.weight
-            h = F.relu(linear(h, weight, layer.bias), inplace=True)
+            h = F.relu(lin(h, weight, layer.bias), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
         # The three layers reading the trunk output (density, feature, semantic hidden) run as one
         # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
         heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
-        z = linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
+        z = lin(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
         sigma, feature, sem = z.split([1, self.cfg.width, self.cfg.semantic_width], 1)  # one backward cat
         sigma = sigma.reshape(r, s)
         logits = self.semantic_linear[2](F.relu(sem)).reshape(r, s, -1)
@@ -131,7 +134,7 @@ class SemanticNeRFNet(nn.Module):
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
         d = band_major_encoding(viewdirs, self.cfg.dir_freqs)
         per_ray = F.linear(d, band_major_weight(wd, self.dir_columns, d.shape[1]), self.views_linear.bias)
-        hv = F.relu(linear(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
+        hv = F.relu(lin(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
         rgb = torch.sigmoid(self.rgb_linear(hv))
         return sigma, rgb, logits
 
@@ -195,7 +198,7 @@ class SemanticNeRF(VolumetricField):
         # this machine cannot compile. `tiny` stays eager: a test's few steps would not repay it.
         "fast": SemanticNeRFConfig(
             **_CPU, steps=1500, n_coarse=6, depth=4, width=64, rgb_width=32, semantic_width=32,
-            lr_decay_steps=1500, image_width=160, compile=True,
+            lr_decay_steps=1500, image_width=160, compile=True, split_k=True,
         ),
         "paper": SemanticNeRFConfig(),
     }

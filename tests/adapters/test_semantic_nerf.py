@@ -109,13 +109,22 @@ def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
         assert (enc[:, nerf.shape[1] :] == 0).all()
 
 
-@pytest.mark.parametrize("skips", [(4,), ()])
-def test_network_equals_nerfs_layers_on_nerfs_embedding(skips):
+@pytest.fixture
+def two_threads():
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("skips, split_k", [((4,), False), ((), False), ((), True)])
+def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_threads):
     """The network reads the band-major embedding through reordered weight columns, stacks the heads
-    and computes the view direction part once per ray; its outputs and every parameter's gradient
-    must equal NeRF's layers applied to NeRF's embedding."""
+    and computes the view direction part once per ray (split_k: its GEMMs one per thread's block of
+    rows); its outputs and every parameter's gradient must equal NeRF's layers applied to NeRF's
+    embedding."""
     torch.manual_seed(0)
-    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips)
+    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips, split_k=split_k)
     net = SemanticNeRFNet(cfg, 4)
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
