@@ -10,14 +10,6 @@ import torch.nn.functional as F
 from semal_plugin.field.layers import linear
 
 
-@pytest.fixture
-def two_threads():
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
 def _case(m: int, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     x = torch.randn(m, 24, generator=g, dtype=torch.float64)
