@@ -110,22 +110,24 @@ class SemanticNeRFNet(nn.Module):
         # parameters stay in NeRF's layout, their columns reordered in the forward.
         self.register_buffer("pts_columns", torch.tensor(band_major_columns(cfg.pos_freqs)), persistent=False)
         self.register_buffer("dir_columns", torch.tensor(band_major_columns(cfg.dir_freqs)), persistent=False)
+        # split_k: one block of rows per intra-op thread, as many as when the network is built (a
+        # constant to torch.compile; under other threads the values are the same).
+        self.gemm_blocks = torch.get_num_threads() if cfg.split_k else 1
 
     def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
         r, s, _ = points.shape
         x = band_major_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
         h = x
-        lin = linear if self.cfg.split_k else F.linear
         for i, layer in enumerate(self.pts_linears):
             reads_x = i == 0 or i - 1 in self.cfg.skips  # its first in_pts columns read the embedding
             weight = band_major_weight(layer.weight, self.pts_columns, x.shape[1]) if reads_x else layer.weight
-            h = F.relu(lin(h, weight, layer.bias), inplace=True)
+            h = F.relu(linear(h, weight, layer.bias, self.gemm_blocks), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
         # The three layers reading the trunk output (density, feature, semantic hidden) run as one
         # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
         heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
-        z = lin(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]))
+        z = linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]), self.gemm_blocks)
         sigma, feature, sem = z.split([1, self.cfg.width, self.cfg.semantic_width], 1)  # one backward cat
         sigma = sigma.reshape(r, s)
         logits = self.semantic_linear[2](F.relu(sem)).reshape(r, s, -1)
@@ -134,7 +136,8 @@ class SemanticNeRFNet(nn.Module):
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
         d = band_major_encoding(viewdirs, self.cfg.dir_freqs)
         per_ray = F.linear(d, band_major_weight(wd, self.dir_columns, d.shape[1]), self.views_linear.bias)
-        hv = F.relu(lin(feature, wf).reshape(r, s, -1).add_(per_ray[:, None, :]), inplace=True)
+        hv = linear(feature, wf, blocks=self.gemm_blocks).reshape(r, s, -1)
+        hv = F.relu(hv.add_(per_ray[:, None, :]), inplace=True)
         rgb = torch.sigmoid(self.rgb_linear(hv))
         return sigma, rgb, logits
 

@@ -14,17 +14,6 @@ os.environ.setdefault("SEMAL_PLUGIN_CACHE", tempfile.mkdtemp(prefix="semal-plugi
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-@pytest.fixture
-def two_threads():
-    """torch's intra-op threads set to 2 for the test (the split-K path of layers.linear needs >= 2)."""
-    import torch  # here, not above: OMP_NUM_THREADS must be set before torch is first imported
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="session")
 def tiny_scene_dir(tmp_path_factory) -> Path:
     """A tiny built-in room in the Replica layout (64x48, 40 frames: 8 train / 8 test)."""

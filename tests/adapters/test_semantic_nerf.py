@@ -109,6 +109,15 @@ def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
         assert (enc[:, nerf.shape[1] :] == 0).all()
 
 
+@pytest.fixture
+def two_threads():
+    """2 intra-op threads, so that a network built with split_k splits its GEMMs in 2 blocks."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.mark.parametrize("skips, split_k", [((4,), False), ((), False), ((), True)])
 def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_threads):
     """The network reads the band-major embedding through reordered weight columns, stacks the heads
@@ -118,6 +127,7 @@ def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_thre
     torch.manual_seed(0)
     cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips, split_k=split_k)
     net = SemanticNeRFNet(cfg, 4)
+    assert net.gemm_blocks == (2 if split_k else 1)
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
 

@@ -1,5 +1,5 @@
-"""layers.linear: F.linear's output and gradients, computed in CPU training as one GEMM per thread
-over blocks of rows (split-K weight gradient), and plain F.linear wherever that does not apply."""
+"""layers.linear: F.linear's output and gradients, computed in CPU training as one GEMM per block
+of rows (split-K weight gradient), and plain F.linear wherever that does not apply."""
 
 from __future__ import annotations
 
@@ -28,21 +28,21 @@ def _value_and_grads(fn, x, w, b, up):
 
 
 @pytest.mark.parametrize("with_bias", [True, False])
-def test_blocked_linear_has_f_linears_value_and_gradients(two_threads, with_bias):
+def test_blocked_linear_has_f_linears_value_and_gradients(with_bias):
     x, w, b, up = _case(96)
     b = b if with_bias else None
-    got = _value_and_grads(linear, x, w, b, up)
+    got = _value_and_grads(lambda x, w, b: linear(x, w, b, blocks=4), x, w, b, up)
     want = _value_and_grads(F.linear, x, w, b, up)
     for a, e in zip(got, want):
         if e is not None:
             torch.testing.assert_close(a, e, rtol=1e-12, atol=1e-12)
 
 
-def test_rows_of_any_stride_are_read_in_place(two_threads):
-    """A column slice of a wider tensor (a head's split of a stacked GEMM's output) goes through."""
-    x, w, b, up = _case(96)
+def test_a_column_slice_of_a_wider_tensor_goes_through():
+    """As a head's split of the stacked GEMM's output does: rows at a stride wider than the slice."""
+    x, w, b, _ = _case(96)
     wide = torch.cat([torch.zeros(96, 3, dtype=x.dtype), x, torch.zeros(96, 5, dtype=x.dtype)], 1)
-    torch.testing.assert_close(linear(wide[:, 3:27], w, b), F.linear(x, w, b), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(linear(wide[:, 3:27], w, b, blocks=2), F.linear(x, w, b), rtol=1e-12, atol=1e-12)
 
 
 def _gemm(y: torch.Tensor) -> str:
@@ -53,13 +53,12 @@ def _gemm(y: torch.Tensor) -> str:
     return type(node).__name__
 
 
-def test_the_split_is_taken_only_where_it_applies(two_threads):
+def test_the_split_is_taken_only_where_it_applies():
     x, w, b, _ = _case(96)
     w.requires_grad_()
-    assert _gemm(linear(x, w, b)) == "BaddbmmBackward0"  # CPU training: one GEMM per thread's block
-    assert _gemm(linear(x[:95], w, b)) == "AddmmBackward0"  # 95 rows: not a multiple of 2 threads
+    assert _gemm(linear(x, w, b, blocks=2)) == "BaddbmmBackward0"  # CPU training: one GEMM a block
+    assert _gemm(linear(x[:95], w, b, blocks=2)) == "AddmmBackward0"  # 95 rows: not a multiple of 2
+    assert _gemm(linear(x, w, b)) == "AddmmBackward0"  # one block
     with torch.no_grad():  # rendering
-        assert linear(x, w, b).grad_fn is None
-        torch.testing.assert_close(linear(x, w, b), F.linear(x, w, b), rtol=0, atol=0)
-    torch.set_num_threads(1)
-    assert _gemm(linear(x, w, b)) == "AddmmBackward0"
+        assert linear(x, w, b, blocks=2).grad_fn is None
+        torch.testing.assert_close(linear(x, w, b, blocks=2), F.linear(x, w, b), rtol=0, atol=0)
