@@ -184,13 +184,30 @@ def test_tiny_preset_learns_held_out_semantics(scene, trained):
 
 def test_onnx_export_matches_torch(scene, trained, tmp_path):
     import onnx
-    import onnxruntime as ort
 
     field, _ = trained
     path = tmp_path / "field.onnx"
     field.export_onnx(path)
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["semal_plugin.network"] == "coarse" and meta["semal_plugin.num_classes"] == str(scene.num_classes)
+    _assert_onnx_matches_torch(field, path, scene)
+
+
+def test_onnx_export_of_a_split_k_network_has_no_blocks(scene, tmp_path, two_threads):
+    """Blocked GEMMs are a CPU-training arrangement: the exported network is plain, any N."""
+    import onnx
+
+    field = SemanticNeRF.create(scene, replace(SemanticNeRF.preset("tiny"), split_k=True), CPU, seed=0)
+    assert field.coarse.gemm_blocks == 2
+    path = tmp_path / "field.onnx"
+    field.export_onnx(path)
+    assert not {"Expand", "Einsum"} & {n.op_type for n in onnx.load(str(path)).graph.node}
+    _assert_onnx_matches_torch(field, path, scene)
+
+
+def _assert_onnx_matches_torch(field, path, scene):
+    import onnxruntime as ort
+
     g = torch.Generator().manual_seed(0)
     lo, hi = field.bounds
     for n in (7, 500):  # the N axis is dynamic
