@@ -14,6 +14,18 @@ os.environ.setdefault("SEMAL_PLUGIN_CACHE", tempfile.mkdtemp(prefix="semal-plugi
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+@pytest.fixture
+def two_threads():
+    """2 intra-op threads for the test (the suite runs on one, above), so that a network built with
+    split_k splits its GEMMs in 2 blocks."""
+    import torch  # here: OMP_NUM_THREADS must be set before torch is first imported
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def tiny_scene_dir(tmp_path_factory) -> Path:
     """A tiny built-in room in the Replica layout (64x48, 40 frames: 8 train / 8 test)."""

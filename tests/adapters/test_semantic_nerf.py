@@ -109,15 +109,6 @@ def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
         assert (enc[:, nerf.shape[1] :] == 0).all()
 
 
-@pytest.fixture
-def two_threads():
-    """2 intra-op threads, so that a network built with split_k splits its GEMMs in 2 blocks."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("skips, split_k", [((4,), False), ((), False), ((), True)])
 def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_threads):
     """The network reads the band-major embedding through reordered weight columns, stacks the heads

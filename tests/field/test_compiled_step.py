@@ -89,11 +89,13 @@ def _one_whole_step(cfg, scene):
 
 
 @pytest.mark.skipif(not (shutil.which("g++") or shutil.which("c++")), reason="torch.compile needs a C++ compiler on the CPU (scripts/setup.sh installs g++)")
-def test_a_whole_compiled_step_gives_the_eager_loss_gradient_and_update(tiny_scene_dir):
+@pytest.mark.parametrize("split_k", [False, True])
+def test_a_whole_compiled_step_gives_the_eager_loss_gradient_and_update(tiny_scene_dir, split_k, two_threads):
     scene = load_scene("replica", tiny_scene_dir)
     base = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
     _, eager_loss, eager_grad, eager_params = _one_whole_step(base, scene)
-    field, loss, grad, params = _one_whole_step(dataclasses.replace(base, compile=True), scene)
+    field, loss, grad, params = _one_whole_step(dataclasses.replace(base, compile=True, split_k=split_k), scene)
+    assert field.networks["coarse"].gemm_blocks == (2 if split_k else 1)  # split_k: blocked GEMMs, compiled
     assert trainer.whole_steps(field, field.optimizer())
     assert not trainer.whole_steps(field, torch.optim.Adam(field.optimizer().params))  # not a FlatAdam
     assert loss == pytest.approx(eager_loss, rel=1e-5)
