@@ -13,8 +13,11 @@ from semal_plugin.plugins import STRATEGY_GROUP, load_plugin
 
 class Strategy(ABC):
     name: ClassVar[str] = ""
-    # Which PoolStats fields the controller must compute: a subset of semal_plugin.loop.stats.NEEDS.
+    """the entry-point name in `semal_plugin.strategies`"""
     needs: ClassVar[frozenset[str]] = frozenset()
+    """which PoolStats fields the controller must compute: a subset of semal_plugin.loop.stats.NEEDS"""
+    label: ClassVar[str] = ""
+    """what the experiment report calls the strategy in its tables and curves (empty: its name)"""
 
     @abstractmethod
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:

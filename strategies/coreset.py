@@ -17,6 +17,7 @@ from .greedy import GreedySpace, farthest_first, require, unlabelled_budget
 
 class CoreSetStrategy(Strategy):
     name = "coreset"
+    label = "CoreSet"
     needs = frozenset({"features"})
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:

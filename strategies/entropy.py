@@ -19,6 +19,7 @@ def top_k(scores: np.ndarray, ids: np.ndarray, k: int) -> np.ndarray:
 
 class EntropyStrategy(Strategy):
     name = "entropy"
+    label = "Entropy"
     needs = frozenset({"entropy"})
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:

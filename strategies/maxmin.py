@@ -21,17 +21,22 @@ sweep: s0 = the most uncertain region (an rng-chosen one without the entropy ter
 d'(., s0), b = argmax d'(., a). Any start keeps the 2-approximation of min_{x,y in B} d'(x, y).
 The pair is returned in order of decreasing u.
 
-Variants (paper Table 3): the switches use_entropy / use_feature / use_spatial. With the entropy
-term alone, D(x) = u(x)/2 + min_{y in B u L} u(y)/2, whose argmax is always the most uncertain
-remaining region: the greedy is exactly top-K entropy, so that variant runs the Entropy strategy.
-With features alone it is k-center greedy on normalised features, i.e. CoreSet (the same picks
-whenever the labelled set is not empty).
+Variants (paper Table 3 and ours) are the rows of VARIANTS: each a MaxMinVariant
+(strategies.maxmin_terms) that names its unary term u, its distances (d_f, d_s or both) and its
+scaling ("paper" as above, "balanced" below). The fields the strategy reads (`needs`), its label in
+the report and its Strategy class follow from the row; its entry point in pyproject.toml names the
+class (tests/strategies/test_maxmin_variants.py checks that they agree), so a new variant is a row
+and an entry point (docs/extending.md#writing-a-strategy). With the entropy term alone,
+D(x) = u(x)/2 + min_{y in B u L} u(y)/2, whose argmax is always the most uncertain remaining region:
+the greedy is exactly top-K entropy, so that variant runs the Entropy strategy. With features alone
+it is k-center greedy on normalised features, i.e. CoreSet (the same picks whenever the labelled
+set is not empty).
 
 `maxmin_balanced` (ours, not the paper's) keeps Eq. 3 and the greedy but gives the three terms
 comparable weight. Under the paper's normalisation the distances to the nearest labelled region
-are a few hundredths of their [0, 1] scale while entropy spreads over a quarter of it (README, "the
-paper's Table 1, reproduced or not"), so max-min picks mostly what Entropy picks. Here each term is
-divided by its spread over this round's candidates: for u the spread of u(x), for d_f and d_s the
+are a few hundredths of their [0, 1] scale while entropy spreads over a quarter of it
+(docs/results.md#maxmin-normalisation), so max-min picks mostly what Entropy picks. Here each term
+is divided by its spread over this round's candidates: for u the spread of u(x), for d_f and d_s the
 spread of each candidate's distance to its nearest labelled region (to the candidates' mean when
 nothing is labelled yet), the spread being the 90th minus the 10th percentile.
 
@@ -40,8 +45,8 @@ balancing, by w(x) = 1 / sqrt(s_c(x) + 1/C): c(x) the class the field sees most 
 argmax of its mean pixel softmax), s_c the share of the labelled pixels that lie in regions of
 class c (the field fits those labels, so this reads the labelled set's class mix without reading a
 label), C the number of classes. A mIoU weighs every class alike, and uncertainty alone spends the
-budget on the frequent classes' boundaries (README, "What does not"); class-balanced acquisition
-reweights uncertainty by how rarely the region's dominant predicted class has been labelled, as in
+budget on the frequent classes' boundaries (docs/results.md#built-in-room); class-balanced
+acquisition reweights uncertainty by how rarely the region's dominant predicted class has been labelled, as in
 active learning for segmentation (Cai et al. 2021, CVPR, class-balanced superpixel selection). The
 square root and the 1/C floor are our choices: a class with no labelled pixel weighs sqrt(1 + C s_c)
 times as much as one at share s_c, so at most sqrt(C + 1) times a class that holds every label.
@@ -52,12 +57,14 @@ d_f alone, without d_s. In Gollapudi and Sharma's objective the unary term is an
 item; here it says how rarely the region's predicted class has been labelled. On our rooms Entropy
 picks worse than Random in round 1 and CoreSet, which is d_f alone, is the strongest baseline: this
 is CoreSet's covering of the feature space with the class balance that made `maxmin_classbal` lead
-on the built-in room (README, "Max-min on rarity", which also gives the variants with d_s that
+on the built-in room (docs/results.md#maxmin-rarity, which also gives the variants with d_s that
 measured worse). It reads no entropy, so void, where the field is most uncertain, does not draw it
-(README, "Void").
+(docs/results.md#void).
 """
 
 from __future__ import annotations
+
+from typing import ClassVar
 
 import numpy as np
 
@@ -65,60 +72,48 @@ from semal_plugin.loop.stats import PoolStats
 
 from .base import Strategy
 from .entropy import top_k
-from .greedy import GreedySpace, farthest_first, require, unlabelled_budget
+from .greedy import GreedySpace, farthest_first, unlabelled_budget
+from .maxmin_terms import MaxMinVariant, balance_terms, maxmin_terms, rare_class_weights  # noqa: F401 (re-exported)
 
 EXACT_PAIR_MAX = 2048
 
-
-def _unit_diameter(x: np.ndarray) -> np.ndarray:
-    """x centred and divided by 2 * max distance to the mean (an upper bound of the diameter)."""
-    x = np.asarray(x, dtype=np.float64)
-    x = x - x.mean(0)
-    bound = 2.0 * float(np.sqrt(np.einsum("ij,ij->i", x, x).max(initial=0.0)))
-    return x / bound if bound > 0 else x
-
-
-def maxmin_terms(pool: PoolStats, use_entropy: bool, use_feature: bool, use_spatial: bool, name: str):
-    """The normalised terms of d' (see module docstring): (u in [0, 1] or None, list of blocks)."""
-    u = None
-    if use_entropy:
-        e = require(pool, "entropy", name).astype(np.float64)
-        top = float(e.max(initial=0.0))
-        u = e / top if top > 0 else np.zeros_like(e)
-    blocks = []
-    if use_feature:
-        blocks.append(_unit_diameter(require(pool, "features", name, width=0)))
-    if use_spatial:
-        blocks.append(_unit_diameter(require(pool, "centroids", name, width=3)))
-    return u, blocks
-
-
-def _needs(use_entropy: bool, use_feature: bool, use_spatial: bool) -> frozenset[str]:
-    return frozenset(
-        n for n, on in (("entropy", use_entropy), ("features", use_feature), ("centroids", use_spatial)) if on
-    )
+# The variants, in the report's order (paper Table 3's rows, then ours). Columns: name (= entry
+# point), label (the report's), unary term, distances, scaling, citation, class (the entry point's).
+VARIANTS: dict[str, MaxMinVariant] = {v.name: v for v in (
+    MaxMinVariant("entropy_feature", "Entropy+Feature", "entropy", ("feature",), "paper",
+                  "paper Table 3", "EntropyFeatureStrategy"),
+    MaxMinVariant("entropy_spatial", "Entropy+Spatial", "entropy", ("spatial",), "paper",
+                  "paper Table 3", "EntropySpatialStrategy"),
+    MaxMinVariant("maxmin", "MaxMin (paper)", "entropy", ("feature", "spatial"), "paper",
+                  "paper Sec. III, Eq. 2-3, Alg. 1", "MaxMinStrategy"),
+    MaxMinVariant("maxmin_balanced", "MaxMin balanced (ours)", "entropy", ("feature", "spatial"), "balanced",
+                  "ours: docs/results.md#maxmin-normalisation", "BalancedMaxMin"),
+    MaxMinVariant("maxmin_classbal", "MaxMin class-balanced (ours)", "entropy_x_rarity", ("feature", "spatial"),
+                  "balanced", "ours, after Cai et al. 2021: docs/results.md#built-in-room", "ClassBalancedMaxMin"),
+    MaxMinVariant("maxmin_rarity", "MaxMin rarity (ours)", "rarity", ("feature",), "balanced",
+                  "ours: docs/results.md#maxmin-rarity", "RarityMaxMin"),
+)}
 
 
 class MaxMin(Strategy):
-    """Max-min diversification over any non-empty combination of the three terms."""
+    """Max-min diversification (paper Alg. 1) over the terms of one MaxMinVariant: the class of a
+    row of VARIANTS carries its variant, or pass any combination, MaxMin(MaxMinVariant(...))."""
 
-    name = "maxmin"
-    needs = _needs(True, True, True)
+    variant: ClassVar[MaxMinVariant | None] = None
 
-    def __init__(self, use_entropy: bool = True, use_feature: bool = True, use_spatial: bool = True):
-        if not (use_entropy or use_feature or use_spatial):
-            raise ValueError("MaxMin needs at least one of use_entropy, use_feature, use_spatial")
-        self.use_entropy, self.use_feature, self.use_spatial = use_entropy, use_feature, use_spatial
-        parts = [p for p, on in (("entropy", use_entropy), ("feature", use_feature), ("spatial", use_spatial)) if on]
-        self.name = "maxmin" if len(parts) == 3 else "_".join(parts)
-        self.needs = _needs(use_entropy, use_feature, use_spatial)
+    def __init__(self, variant: MaxMinVariant | None = None):
+        if variant is not None:
+            self.variant, self.name, self.needs, self.label = variant, variant.name, variant.needs, variant.label
+        if self.variant is None:
+            raise TypeError("MaxMin needs a MaxMinVariant: MaxMin(MaxMinVariant(...)), or use a class of STRATEGIES")
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
-        u, blocks = maxmin_terms(pool, self.use_entropy, self.use_feature, self.use_spatial, self.name)
+        ids, _ = unlabelled_budget(pool, k)
+        u, blocks = self.variant.terms(pool, ids)
         return self.select_terms(pool, k, rng, u, blocks)
 
     def select_terms(self, pool: PoolStats, k: int, rng: np.random.Generator, u, blocks) -> np.ndarray:
-        """The greedy of Eq. 3 on given terms: u in [0, 1] (or None) and the distance blocks."""
+        """The greedy of Eq. 3 on given terms: u (or None) and the distance blocks."""
         ids, k = unlabelled_budget(pool, k)
         if k == 0:
             return np.empty(0, dtype=np.int64)
@@ -155,113 +150,21 @@ class MaxMin(Strategy):
         return np.array([a, b], dtype=np.int64)
 
 
-SPREAD = (10, 90)  # percentiles whose difference is a term's spread (robust to a few outliers)
+def strategy_class(variant: MaxMinVariant) -> type[MaxMin]:
+    """The Strategy class of a variant, named `variant.class_name`: its name, needs and label are
+    the row's and readable without instantiating (the loop reads `needs` before it scores a pool)."""
+    return type(variant.class_name, (MaxMin,), {
+        "__module__": __name__,
+        "__qualname__": variant.class_name,
+        "__doc__": f"{variant.label}: {variant.citation} (strategies.maxmin.VARIANTS).",
+        "variant": variant,
+        "name": variant.name,
+        "needs": variant.needs,
+        "label": variant.label,
+    })
 
 
-def _spread(values: np.ndarray) -> float:
-    lo, hi = np.percentile(values, SPREAD)
-    return float(hi - lo)
-
-
-def balance_terms(u: np.ndarray | None, blocks: list[np.ndarray], ids: np.ndarray, centres: np.ndarray):
-    """The terms divided by their spreads over the candidates `ids` (module docstring); a term
-    without spread (constant) is left as it is."""
-    if u is not None:
-        s = _spread(u[ids])
-        u = u / s if s > 0 else u
-    out = []
-    for b in blocks:
-        if len(centres):
-            d = np.sqrt(GreedySpace([b]).min_to(ids, centres))  # one block: squared distances
-        else:
-            d = np.linalg.norm(b[ids] - b[ids].mean(0), axis=1)
-        s = _spread(d)
-        out.append(b / s if s > 0 else b)
-    return u, out
-
-
-class BalancedMaxMin(MaxMin):
-    """Max-min with each term scaled to comparable weight (module docstring): ours, not the paper's."""
-
-    name = "maxmin_balanced"
-    needs = _needs(True, True, True)
-
-    def __init__(self, use_entropy: bool = True, use_feature: bool = True, use_spatial: bool = True):
-        super().__init__(use_entropy, use_feature, use_spatial)
-        self.name, self.needs = type(self).name, type(self).needs
-
-    def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:
-        ids, _ = unlabelled_budget(pool, k)
-        u, blocks = maxmin_terms(pool, self.use_entropy, self.use_feature, self.use_spatial, self.name)
-        u, blocks = balance_terms(self.unary(pool, u), blocks, ids, np.flatnonzero(pool.labelled))
-        return self.select_terms(pool, k, rng, u, blocks)
-
-    def unary(self, pool: PoolStats, u: np.ndarray | None) -> np.ndarray | None:
-        """The unary term before the balancing, from u (normalised entropy or None): as it is."""
-        return u
-
-
-def rare_class_weights(pool: PoolStats, name: str) -> np.ndarray:
-    """[R] w(x) = 1 / sqrt(s_c(x) + 1/C): how rare the class c(x) that the field sees most in region x
-    (the argmax of its mean pixel softmax) is among the labelled pixels, s_c being the share of the
-    labelled pixels in regions of class c (module docstring, `maxmin_classbal`)."""
-    p = require(pool, "class_probs", name, width=0)
-    cls = p.argmax(1)
-    lab = np.asarray(pool.labelled, bool)
-    mass = np.bincount(cls[lab], weights=np.asarray(pool.sizes, np.float64)[lab], minlength=p.shape[1])
-    share = mass / mass.sum() if mass.sum() > 0 else mass
-    return 1.0 / np.sqrt(share[cls] + 1.0 / p.shape[1])
-
-
-class ClassBalancedMaxMin(BalancedMaxMin):
-    """maxmin_balanced with its entropy term weighted toward rare classes (module docstring): ours."""
-
-    name = "maxmin_classbal"
-    needs = _needs(True, True, True) | {"class_probs"}
-
-    def unary(self, pool: PoolStats, u: np.ndarray) -> np.ndarray:
-        return u * rare_class_weights(pool, self.name)
-
-
-class RarityMaxMin(BalancedMaxMin):
-    """Max-min of class rarity and feature distance, balanced (module docstring): ours."""
-
-    name = "maxmin_rarity"
-    needs = _needs(False, True, False) | {"class_probs"}
-
-    def __init__(self):
-        super().__init__(use_entropy=False, use_feature=True, use_spatial=False)
-
-    def unary(self, pool: PoolStats, u: None) -> np.ndarray:
-        w = rare_class_weights(pool, self.name)
-        return w / w.max()
-
-
-class MaxMinStrategy(MaxMin):
-    """Entropy + feature + spatial: the paper's method."""
-
-    name = "maxmin"
-    needs = _needs(True, True, True)
-
-    def __init__(self):
-        super().__init__(True, True, True)
-
-
-class EntropyFeatureStrategy(MaxMin):
-    """Paper Table 3, "Entropy+Feature"."""
-
-    name = "entropy_feature"
-    needs = _needs(True, True, False)
-
-    def __init__(self):
-        super().__init__(True, True, False)
-
-
-class EntropySpatialStrategy(MaxMin):
-    """Paper Table 3, "Entropy+Spatial"."""
-
-    name = "entropy_spatial"
-    needs = _needs(True, False, True)
-
-    def __init__(self):
-        super().__init__(True, False, True)
+# name -> class. The entry points in pyproject.toml import the classes by class_name
+# (semal_plugin.strategies.maxmin:MaxMinStrategy for `maxmin`, and so on), so they are module names.
+STRATEGIES: dict[str, type[MaxMin]] = {name: strategy_class(v) for name, v in VARIANTS.items()}
+globals().update({cls.__name__: cls for cls in STRATEGIES.values()})

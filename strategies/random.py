@@ -12,6 +12,7 @@ from .greedy import unlabelled_budget
 
 class RandomStrategy(Strategy):
     name = "random"
+    label = "Random"
     needs = frozenset()
 
     def select(self, pool: PoolStats, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -30,6 +30,7 @@ _SCAN = 256
 
 class ViewALStrategy(Strategy):
     name = "viewal"
+    label = "ViewAL"
     needs = frozenset({"views"})
 
     def __init__(self, overlap: float = 0.25):

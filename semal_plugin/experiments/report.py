@@ -19,6 +19,7 @@ paper does not say which one it reports. Every file is written atomically.
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 from dataclasses import dataclass
@@ -31,21 +32,14 @@ from rich.table import Table
 
 from ..atomic import atomic_write_bytes, atomic_write_json
 from ..errors import InputError
+from ..plugins import STRATEGY_GROUP, load_plugin
+from ..strategies.base import Strategy
+from ..strategies.maxmin import VARIANTS
 
 BASELINE = "random"
-# Display names and order of the built-ins (paper Table 1 / Fig. 3); third-party strategies follow.
-DISPLAY = {
-    "random": "Random",
-    "viewal": "ViewAL",
-    "entropy": "Entropy",
-    "coreset": "CoreSet",
-    "entropy_feature": "Entropy+Feature",
-    "entropy_spatial": "Entropy+Spatial",
-    "maxmin": "MaxMin (paper)",
-    "maxmin_balanced": "MaxMin balanced (ours)",
-    "maxmin_classbal": "MaxMin class-balanced (ours)",
-    "maxmin_rarity": "MaxMin rarity (ours)",
-}
+# The order of the built-ins (paper Table 1 / Fig. 3): the baselines, then the max-min variants in
+# their table's order; third-party strategies follow by name. Labels are the strategies' own.
+ORDER = ("random", "viewal", "entropy", "coreset", *VARIANTS)
 # Paper Table 3: which distance terms each variant uses (Entropy, Feature, Spatial).
 ABLATION = {
     "entropy": (True, False, False),
@@ -130,16 +124,22 @@ def aggregate(results: list[RunResult], ddof: int = 0, axis: str = "labelled_fra
 
 
 def _strategy_key(name: str) -> tuple[int, str]:
-    order = list(DISPLAY)
-    return (order.index(name), "") if name in order else (len(order), name)
+    return (ORDER.index(name), "") if name in ORDER else (len(ORDER), name)
 
 
 def _gran_sorted(grans) -> list[str]:
     return sorted(grans, key=lambda g: (GRANULARITY_ORDER.index(g) if g in GRANULARITY_ORDER else 99, g))
 
 
+@functools.cache
 def display(name: str) -> str:
-    return DISPLAY.get(name, name)
+    """What the report calls a strategy: its class's `label`, else its name (also when the strategy
+    is not installed here: a report can be made from another machine's runs)."""
+    try:
+        cls = load_plugin(STRATEGY_GROUP, name, Strategy)
+    except InputError:
+        return name
+    return cls.label or name
 
 
 def fraction_to_reach(fractions: np.ndarray, miou: np.ndarray, target: float) -> float | None:

@@ -53,8 +53,8 @@ def test_balanced_with_nothing_labelled_starts_from_the_best_balanced_pair():
 def test_when_distances_are_small_the_paper_reading_follows_entropy_and_balanced_does_not():
     rng = np.random.default_rng(11)
     pool = make_pool(600, rng, labelled_fraction=0.05)
-    # As measured on the built-in room (README): each region lies close to a labelled one compared
-    # with the pool's extent (here: a few far regions set the scale).
+    # As measured on the built-in room (docs/results.md#maxmin-normalisation): each region lies close
+    # to a labelled one compared with the pool's extent (here: a few far regions set the scale).
     for name, dim in (("features", 6), ("centroids", 3)):
         x = rng.random((600, dim))
         x[:3] *= 50.0

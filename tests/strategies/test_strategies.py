@@ -17,9 +17,9 @@ from semal_plugin.strategies.greedy import GreedySpace, farthest_first
 from semal_plugin.strategies.maxmin import (
     EXACT_PAIR_MAX,
     EntropyFeatureStrategy,
-    EntropySpatialStrategy,
     MaxMin,
     MaxMinStrategy,
+    MaxMinVariant,
     maxmin_terms,
 )
 from semal_plugin.strategies.viewal import ViewALStrategy
@@ -87,6 +87,12 @@ def naive_best_pair(u, blocks, ids):
 SWITCHES = [(True, True, True), (True, True, False), (True, False, True), (False, True, True), (False, True, False)]
 
 
+def switched(use_entropy, use_feature, use_spatial):
+    """Max-min under the paper's normalisation with the terms of paper Table 3's switches."""
+    distances = tuple(d for d, on in (("feature", use_feature), ("spatial", use_spatial)) if on)
+    return MaxMin(MaxMinVariant("switched", "switched", "entropy" if use_entropy else None, distances))
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_kcenter_matches_bruteforce(seed):
     rng = np.random.default_rng(seed)
@@ -103,7 +109,7 @@ def test_maxmin_matches_bruteforce_with_labelled(switches, seed):
     rng = np.random.default_rng(100 + seed)
     pool = make_pool(int(rng.integers(30, 60)), rng)
     k = 8
-    picks = MaxMin(*switches).select(pool, k, np.random.default_rng(0))
+    picks = switched(*switches).select(pool, k, np.random.default_rng(0))
     u, blocks = naive_terms(pool, *switches)
     ref = naive_greedy(u, blocks, np.flatnonzero(pool.labelled), pool.unlabelled_ids(), k)
     assert picks.tolist() == ref
@@ -114,7 +120,7 @@ def test_maxmin_empty_labelled_starts_from_best_pair(switches):
     rng = np.random.default_rng(7)
     pool = make_pool(40, rng, labelled_fraction=0.0)
     k = 7
-    picks = MaxMin(*switches).select(pool, k, np.random.default_rng(0))
+    picks = switched(*switches).select(pool, k, np.random.default_rng(0))
     u, blocks = naive_terms(pool, *switches)
     ids = pool.unlabelled_ids()
     pair = naive_best_pair(u, blocks, ids)
@@ -177,7 +183,7 @@ def test_lazy_active_set_follows_the_plain_loop_on_a_larger_pool(switches):
     rng = np.random.default_rng(11)
     pool = make_pool(5000, rng, labelled_fraction=0.1, feature_dim=8)
     k = 1200
-    picks = MaxMin(*switches).select(pool, k, np.random.default_rng(0))
+    picks = switched(*switches).select(pool, k, np.random.default_rng(0))
     assert len(np.unique(picks)) == k and not pool.labelled[picks].any()
     u, blocks = naive_terms(pool, *switches)
     exact = assert_greedy_path(u, blocks, np.flatnonzero(pool.labelled), pool.unlabelled_ids(), picks)
@@ -206,7 +212,7 @@ def test_two_approximation_of_maxmin_dispersion():
 def test_entropy_only_maxmin_is_top_k_entropy():
     rng = np.random.default_rng(2)
     pool = make_pool(50, rng)
-    assert MaxMin(True, False, False).select(pool, 9, rng).tolist() == EntropyStrategy().select(pool, 9, rng).tolist()
+    assert switched(True, False, False).select(pool, 9, rng).tolist() == EntropyStrategy().select(pool, 9, rng).tolist()
     # ... which is what the max-min greedy on d' = (u(x) + u(y)) / 2 does.
     u, _ = naive_terms(pool, True, False, False)
     centres = np.flatnonzero(pool.labelled)
@@ -218,16 +224,16 @@ def test_entropy_only_maxmin_is_top_k_entropy():
 def test_feature_only_maxmin_is_coreset():
     rng = np.random.default_rng(4)
     pool = make_pool(60, rng)
-    a = MaxMin(False, True, False).select(pool, 12, np.random.default_rng(0))
+    a = switched(False, True, False).select(pool, 12, np.random.default_rng(0))
     b = CoreSetStrategy().select(pool, 12, np.random.default_rng(0))
     assert a.tolist() == b.tolist()
 
 
 def test_maxmin_needs_at_least_one_term():
     with pytest.raises(ValueError):
-        MaxMin(False, False, False)
-    assert MaxMin(True, False, True).needs == {"entropy", "centroids"}
-    assert MaxMin(False, True, False).needs == {"features"}
+        switched(False, False, False)
+    assert switched(True, False, True).needs == {"entropy", "centroids"}
+    assert switched(False, True, False).needs == {"features"}
 
 
 def test_entropy_top_k_known_answer_with_ties():
