@@ -36,7 +36,7 @@ if [[ ",$EXTRAS," == *",label,"* ]] && [ ! -x /usr/bin/chromium ]; then
   fi
 fi
 
-# torch.compile of the `fast` training step (README, "Measured on a 2-core CPU") needs a C++
+# torch.compile of the `fast` training step (docs/performance.md#what-made-training-faster) needs a C++
 # compiler on the CPU; without one, training runs eager (slower) and says so.
 if ! command -v g++ >/dev/null && ! command -v c++ >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -52,7 +52,7 @@ PY=${PYTHON:-python3}
 # would pull a multi-GB CUDA build from the registry. On a GPU machine the same pin gets CUDA.
 # nerfstudio imports torchvision, and the registry's torchvision does not import beside the 2.13.0
 # CPU wheel: the [nerfstudio] extra takes a torch/torchvision pair that does (on x86_64 a CUDA build
-# that also runs on the CPU, ~5.5 GB; see the README's "Using semal-plugin with nerfstudio").
+# that also runs on the CPU, ~5.5 GB; see docs/nerfstudio.md#install-cost).
 TORCH_DEFAULT="torch==2.13.0"
 TORCH_CHECK="import torch"
 if [[ ",$EXTRAS," == *",nerfstudio,"* ]]; then

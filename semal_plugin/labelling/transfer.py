@@ -1,5 +1,5 @@
 """Labels in and out for other tools (CVAT, Label Studio, GIMP, a script): `semal-plugin label
-export` and `semal-plugin label import` (formats in the README, Labelling with a person).
+export` and `semal-plugin label import` (formats in docs/labelling.md#label-export-and-import).
 
 Export folder (default <run>/label-export/<step>/):
 

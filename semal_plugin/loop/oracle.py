@@ -1,7 +1,7 @@
 """The annotators of the loop (paper Alg. 1's oracle). Both give per-frame training label maps for
 the regions of the labelled pool, the share of pixels they labelled, the share of pixels that were
 shown to them (`spent_fraction`: void included, what a person spends) and the void share of every
-labelled region (what `--void-aware` learns from; README, "Void"):
+labelled region (what `--void-aware` learns from; docs/departures.md#void-aware-selection):
 
 - GroundTruthOracle, the simulated annotator: reveals ground-truth labels of the pooled regions;
 - PersonOracle: what a person gave the pooled regions with `semal-plugin label` (or `label import`),

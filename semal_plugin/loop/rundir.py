@@ -11,7 +11,7 @@
     rounds/<k>/field.ckpt        the field trained on the pool of round k
     rounds/<k>/selected.npy      region ids chosen with that field for round k+1 (absent in the last)
 
-and in a run with --oracle person (semal_plugin.labelling.store; README, Labelling with a person):
+and in a run with --oracle person (semal_plugin.labelling.store; docs/labelling.md#the-labelling-page):
 
     labels/frame_<t>.npy         int16 [H, W] per training frame t at the working size: -2 not
                                  labelled yet, -1 void / skip, 0..C-1 the class a person gave

@@ -1,5 +1,5 @@
 """The expected void share of regions nobody has labelled yet, for `--void-aware` (ours, not the
-paper's; README, "Void").
+paper's; docs/departures.md#void-aware-selection).
 
 On a real capture the field is most uncertain where nothing is ever labelled (unannotated surfaces,
 holes in the sensor depth), so entropy-driven strategies spend their budget on regions the oracle

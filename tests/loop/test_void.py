@@ -1,4 +1,4 @@
-"""Void in the loop (README, "Void"): what the oracles charge and reveal, the void estimate of
+"""Void in the loop (docs/departures.md#void-aware-selection): what the oracles charge and reveal, the void estimate of
 `--void-aware`, and a run on the void room that uses it."""
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ from semal_plugin.scene import VOID, load_nerfstudio, load_replica, load_scannet
 def test_replica_round_trip(tmp_path: Path) -> None:
     data = write_replica(tmp_path / "room", names={0: "void", 3: "wall", 12: "lamp"})
     scene = load_replica(tmp_path / "room")
-    # integer sort (a lexical sort would put 10, 11, 12 before 2) and the split of Semantic-NeRF's Replica loader (README, Data layout)
+    # integer sort (a lexical sort would put 10, 11, 12 before 2) and the split of Semantic-NeRF's Replica loader (docs/architecture.md#data-layout)
     chosen = [0, 2, 5, 7, 10, 12]
     assert scene.frame_names == [f"rgb_{i}" for i in chosen]
     assert [chosen[k] for k in scene.train_ids] == [0, 5, 10]

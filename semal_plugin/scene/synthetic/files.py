@@ -5,7 +5,7 @@
     traj_w_c.txt (flattened camera-to-world, OpenCV convention, world z up),
     out_dir/classes.json (raw id -> name), out_dir/synthetic.json (generator parameters).
 
-`void=True` writes the room as a real capture looks (README, "Void"): surfaces nobody annotated
+`void=True` writes the room as a real capture looks (docs/departures.md#void-aware-selection): surfaces nobody annotated
 (ceiling, doors, cabinets, shelves) are labelled void, and glass and screens (windows, the tv) are
 void with no sensor depth (0), like the holes of a depth camera.
 
