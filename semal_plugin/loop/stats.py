@@ -13,25 +13,35 @@ NEEDS = frozenset({"entropy", "features", "centroids", "class_probs", "views"})
 class ViewStats:
     """ViewAL's cross-view quantities (Siddiqui et al. 2020; semal_plugin.loop.view_stats), per region."""
 
-    view_entropy: np.ndarray  # [R] mean over the region of the pixel view entropy
-    view_divergence: np.ndarray  # [R] mean over the region of the pixel view divergence
-    # overlap[a, b] = fraction of region a's (sampled) pixels that project into region b of another
-    # frame and pass the occlusion test; a scipy.sparse CSR matrix [R, R], zero diagonal.
+    view_entropy: np.ndarray
+    """[R] mean over the region of the pixel view entropy"""
+    view_divergence: np.ndarray
+    """[R] mean over the region of the pixel view divergence"""
     overlap: object
+    """overlap[a, b] = fraction of region a's (sampled) pixels that project into region b of another
+    frame and pass the occlusion test; a scipy.sparse CSR matrix [R, R], zero diagonal"""
 
 
 @dataclass
 class PoolStats:
     """Per-region arrays; a field is None when the strategy did not declare it needed it."""
 
-    frames: np.ndarray  # [R] training-frame position (0..n_train-1) of each region
-    sizes: np.ndarray  # [R] pixel count
-    labelled: np.ndarray  # [R] bool, already in the labelled pool
-    entropy: np.ndarray | None = None  # [R] mean pixel entropy -sum p log p (nats), paper Eq. 4
-    features: np.ndarray | None = None  # [R, F] mean rendered feature (logits by default)
-    centroids: np.ndarray | None = None  # [R, 3] mean back-projected point o + D(r) d, metres
-    class_probs: np.ndarray | None = None  # [R, C] mean pixel softmax: the field's class mix of the region
+    frames: np.ndarray
+    """[R] training-frame position (0..n_train-1) of each region"""
+    sizes: np.ndarray
+    """[R] pixel count"""
+    labelled: np.ndarray
+    """[R] bool, already in the labelled pool"""
+    entropy: np.ndarray | None = None
+    """[R] mean pixel entropy -sum p log p (nats), paper Eq. 4"""
+    features: np.ndarray | None = None
+    """[R, F] mean rendered feature (logits by default)"""
+    centroids: np.ndarray | None = None
+    """[R, 3] mean back-projected point o + D(r) d, metres"""
+    class_probs: np.ndarray | None = None
+    """[R, C] mean pixel softmax: the field's class mix of the region"""
     views: ViewStats | None = None
+    """ViewAL's cross-view statistics (semal_plugin.loop.view_stats)"""
 
     @property
     def num_regions(self) -> int:
