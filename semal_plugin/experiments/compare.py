@@ -30,8 +30,12 @@ class SweepConfig(RunConfig):
     granularities (the inherited `strategy`, `seed` and `granularity` are set per run)."""
 
     strategies: list[str] = field(default_factory=lambda: ["random", "entropy", "coreset", "viewal", "maxmin"])
+    """the strategies to run, each from the semal_plugin.strategies entry points (random is the
+    baseline of the report's Table 1)"""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """one run per strategy and seed; runs of one seed share the round-0 pool"""
     granularities: list[Granularity] = field(default_factory=lambda: ["superpixel"])
+    """superpixel and/or image: both give the report's Table 2"""
     output: Path = Path("runs/compare")
     """sweep directory: runs/<granularity>-<strategy>-seed<seed>/ and the report files"""
     pixels_per_region: int | None = None

@@ -35,6 +35,8 @@ class RunConfig:
     strategy: str = "maxmin"
     """selection strategy, from the semal_plugin.strategies entry points"""
     data: DataKind = "synthetic"
+    """the scene's kind: the built-in synthetic room, or a Replica, ScanNet or nerfstudio
+    (transforms.json) scene at --data-path (docs/architecture.md#data-layout)"""
     data_path: Path | None = None
     """scene directory; for synthetic, default: the cached built-in room of --scene-seed"""
     scene_seed: int = 0
@@ -42,25 +44,31 @@ class RunConfig:
     scene_frames: int | None = None
     """frames on the built-in room's camera loop, every 5th a training frame as in Replica's split (default 150 = 30 training frames; 900 = the paper's 180)"""
     scene_void: bool = False
-    """the built-in room as a real capture looks: unannotated surfaces and sensor-depth holes are void (README, "Void")"""
+    """the built-in room as a real capture looks: unannotated surfaces and sensor-depth holes are void (docs/results.md#void)"""
     granularity: Granularity = "superpixel"
+    """what is labelled at a time: one SEEDS superpixel or one whole training image (paper Table 2)"""
     seed: int = 0
     """seeds the round-0 pool, training and pixel sampling"""
     rounds: int = 4
+    """rounds of training and evaluation, round 0 included; each but the last ends by selecting"""
     initial_fraction: float = 0.05
+    """share of the regions labelled at random for round 0 (at least one region)"""
     round_fraction: float = 0.05
+    """share of the regions the strategy selects after each round but the last (at least one region)"""
     retrain: Literal["scratch", "warm"] = "scratch"
     """scratch: a new field each round (the paper's); warm: continue from the last round's weights"""
     output: Path | None = None
     """run directory, default runs/<model>-<strategy>-<granularity>-seed<seed>"""
     device: str = "auto"
+    """torch device to train and render on: auto (CUDA when present, else the CPU), cpu, cuda, cuda:N, mps"""
     superpixels: int = 300
     """SEEDS superpixels per training image (paper Sec. IV-C)"""
     eval_stride: int = 1
-    """evaluate every n-th held-out test frame (1 = all of them, the paper's protocol; README, "Rounds at the paper's scale")"""
+    """evaluate every n-th held-out test frame (1 = all of them, the paper's protocol; docs/results.md#paper-scale)"""
     pixels_per_region: int | None = 32
     """pixels rendered per region when scoring (seeded subset); None scores every pixel"""
     progress: bool = True
+    """print each round's training progress and the table of finished rounds"""
     oracle: Oracle = "ground_truth"
     """who labels the chosen regions: the scene's ground truth, or a person (the run stops at each labelling step: `semal-plugin label`, then --resume)"""
     classes: Path | None = None
@@ -68,7 +76,7 @@ class RunConfig:
     allow_partial: bool = False
     """with --oracle person and --resume: go on although regions of the step are not labelled (spent budget, no labels)"""
     void_aware: bool = False
-    """discount each region's entropy by its expected void share, estimated from the void that the nearest labelled regions in 3D turned out to hold (ours; off = the paper's; README, "Void")"""
+    """discount each region's entropy by its expected void share, estimated from the void that the nearest labelled regions in 3D turned out to hold (ours; off = the paper's; docs/departures.md#void-aware-selection)"""
 
     def resolved(self) -> "RunConfig":
         """The output folder and the model config filled in, and the config checked."""
