@@ -300,6 +300,9 @@ CASES = [
     Case("nerfstudio-matrix-zero", _nerfstudio(_set("transform_matrix", np.zeros((4, 4)).tolist(), frame=1)), "not a rigid camera-to-world"),
     # run options
     Case("superpixels-0", _run("--superpixels", "0"), "--superpixels must be at least 1"),
+    # OpenCV's SEEDS segfaults or hangs on a request its block grid cannot hold (loop/regions.py)
+    Case("superpixels-beyond-seeds", _run("--superpixels", "2000"), "more than SEEDS can make"),
+    Case("image-too-small-for-seeds", _run("--model-config.image-width", "3"), "too small for SEEDS"),
     Case("output-empty", lambda c: (c.base(""), None), "--output must name a run directory"),
     Case("initial-fraction-all", _run("--initial-fraction", "1"), "--rounds 2 is more than this budget allows"),
     Case("seed-negative", _run("--seed", "-1"), "--seed must be a non-negative integer"),

@@ -66,9 +66,51 @@ class Regions:
             raise InputError(f"{path}: not a readable region file ({e})") from None
 
 
+def seeds_grid_fits(width: int, height: int, superpixels: int) -> bool:
+    """Whether OpenCV's SEEDS can start from a block grid of two levels or more for this request.
+
+    SEEDS (cv2.ximgproc, seeds.cpp `initialize`) asks for at least 10 superpixels, lays them out as
+    nh = floor(sqrt(n H / W)) rows of nw = floor(nh W / H), and drops block levels until a block is
+    at least one pixel. With fewer than two levels left it crashes (segfault) or, below one, loops
+    forever; two levels need 2 nw <= W and 2 nh <= H. The same arithmetic here, in float32 as there.
+    """
+    n = max(int(superpixels), 10)
+    nh = int(np.sqrt(np.float32(n) * np.float32(height) / np.float32(width)))
+    nw = nh * width // height
+    return nh >= 1 and nw >= 1 and 2 * nw <= width and 2 * nh <= height
+
+
+def seeds_limit(width: int, height: int) -> int:
+    """The most superpixels SEEDS can be asked for on a width x height image (0: none at all)."""
+    if not seeds_grid_fits(width, height, 10):
+        return 0
+    lo, hi = 10, width * height  # fits(lo) holds; the grid grows with the request
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if seeds_grid_fits(width, height, mid) else (lo, mid - 1)
+    return lo
+
+
+def check_seeds_request(width: int, height: int, superpixels: int) -> None:
+    """One InputError, before OpenCV is called, for a request SEEDS would crash or hang on."""
+    if seeds_grid_fits(width, height, superpixels):
+        return
+    limit = seeds_limit(width, height)
+    if limit == 0:
+        raise InputError(
+            f"the {width}x{height} working image is too small for SEEDS superpixels: "
+            "use a larger --model-config.image-width or --granularity image"
+        )
+    raise InputError(
+        f"--superpixels {superpixels} is more than SEEDS can make on the {width}x{height} working image: "
+        f"at most {limit} there (ask for fewer or use a larger --model-config.image-width)"
+    )
+
+
 def seeds_superpixels(image: np.ndarray, params: SeedsParams) -> np.ndarray:
     """Local superpixel labels 0..n-1 (compacted) for one RGB uint8 image."""
     h, w = image.shape[:2]
+    check_seeds_request(w, h, params.superpixels)
     src = cv2.cvtColor(image, cv2.COLOR_RGB2LAB) if params.colour_space == "lab" else image
     levels = [params.num_levels] if params.num_levels else [2, 3, 4, 5, 6]
     best = None
