@@ -16,8 +16,8 @@ from typing import Literal
 from ..errors import InputError
 from ..field import FieldConfig, get_adapter
 from ..field.checkpoint import config_from_dict
+from ..scene import DataKind  # the data kinds live with their loaders (semal_plugin.scene.KINDS)
 
-DataKind = Literal["synthetic", "replica", "scannet", "nerfstudio"]
 Granularity = Literal["superpixel", "image"]
 Oracle = Literal["ground_truth", "person"]
 

@@ -8,7 +8,7 @@ frames (train + test), and raises `InputError` with one sentence naming the file
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 from ..errors import InputError
 from .io import cache_root
@@ -17,7 +17,9 @@ from .replica import load_replica
 from .scannet import load_scannet
 from .scene import VOID, Scene
 
-KINDS = ("synthetic", "replica", "scannet", "nerfstudio")
+DataKind = Literal["synthetic", "replica", "scannet", "nerfstudio"]
+"""The scene layouts `load_scene` reads (`--data`): the built-in room, Replica, ScanNet, transforms.json."""
+KINDS: tuple[str, ...] = get_args(DataKind)
 
 
 def load_scene(kind: str, path: Path | None, seed: int = 0, **options: Any) -> Scene:
@@ -43,6 +45,7 @@ def load_scene(kind: str, path: Path | None, seed: int = 0, **options: Any) -> S
 
 
 __all__ = [
+    "DataKind",
     "KINDS",
     "cache_root",
     "VOID",
