@@ -2,7 +2,7 @@
 command line (tyro over its method configs, our dataparser among them) and its own trainer.
 
 The only changes to what a user runs: a few iterations on the CPU, no viewer or evaluation, and
-LPIPS left out while the model is built (its weights would be downloaded; adapters/nerfstudio_model.py).
+LPIPS left out while the model is built (its weights would be downloaded; semal_plugin.integrations.nerfstudio.loading).
 A learning-rate scheduler is added, as nerfacto has one, so the checkpoint holds the scheduler state
 that torch.load(weights_only=True) needs to be told about.
 """
@@ -26,7 +26,7 @@ def ns_train(output_dir: Path, args: list[str], method: str = "semantic-nerfw") 
     from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
     from nerfstudio.scripts import train
 
-    from semal_plugin.adapters.nerfstudio_model import without_lpips
+    from semal_plugin.integrations.nerfstudio.loading import without_lpips
 
     config = tyro.cli(AnnotatedBaseConfigUnion, args=[method, "--output-dir", str(output_dir), "--timestamp", "test", *TINY, *args])
     for group in config.optimizers.values():

@@ -16,8 +16,8 @@ from extras import extra
 
 extra("nerfstudio", "nerfstudio")
 
-from semal_plugin.adapters.nerfstudio_field import NerfstudioField  # noqa: E402
-from semal_plugin.adapters.nerfstudio_model import checkpoint_globals, without_lpips  # noqa: E402
+from semal_plugin.integrations.nerfstudio.field import NerfstudioField  # noqa: E402
+from semal_plugin.integrations.nerfstudio.loading import checkpoint_globals, without_lpips  # noqa: E402
 from semal_plugin.cli.main import main  # noqa: E402
 from semal_plugin.scene import load_scene  # noqa: E402
 

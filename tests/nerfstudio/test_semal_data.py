@@ -19,7 +19,8 @@ from semal_plugin.geometry.rays import pixel_rays  # noqa: E402
 from semal_plugin.loop.oracle import GroundTruthOracle  # noqa: E402
 from semal_plugin.loop.pool import LabelledPool  # noqa: E402
 from semal_plugin.loop.regions import Regions  # noqa: E402
-from semal_plugin.nerfstudio_plugin import UNLABELLED, SemalDataParserConfig  # noqa: E402
+from semal_plugin.integrations.nerfstudio.dataparser import SemalDataParserConfig  # noqa: E402
+from semal_plugin.integrations.nerfstudio.frame import UNLABELLED  # noqa: E402
 from semal_plugin.scene import load_scene  # noqa: E402
 
 

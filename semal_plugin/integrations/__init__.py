@@ -1,0 +1,1 @@
+"""semal-plugin inside other tools: `nerfstudio` (the [nerfstudio] extra; docs/nerfstudio.md)."""

@@ -1,0 +1,18 @@
+"""semal-plugin and nerfstudio, both ways (the [nerfstudio] extra; docs/nerfstudio.md).
+
+- `field`: the `nerfstudio` adapter, nerfstudio's semantic-nerfw trained and scored in our loop
+  (docs/nerfstudio.md#nerfstudios-field-in-our-loop, #a-field-trained-with-ns-train).
+- `dataparser`: the `semal-data` dataparser, our scenes in `ns-train`
+  (docs/nerfstudio.md#our-scenes-in-ns-train).
+- `frame`: what both share: the scene's frame in nerfstudio's box, OpenGL cameras, the extra
+  `unlabelled` class, the class colours.
+- `loading`: building nerfstudio's model, and reading ns-train outputs as its eval_setup does.
+- `model`: the adapter's model class, semantic-nerfw with sized proposal networks.
+
+The modules import one another in that order only (field -> loading -> model, frame;
+dataparser -> frame). `model` and `dataparser` import nerfstudio when they are imported; the
+others only inside the functions that need it, so the adapter is listed, and says what to install,
+without nerfstudio. The old paths (semal_plugin.adapters.nerfstudio_field, .nerfstudio_model and
+semal_plugin.nerfstudio_plugin) re-export these names: installed entry points and the model
+configs stored in checkpoints and ns-train outputs name them.
+"""

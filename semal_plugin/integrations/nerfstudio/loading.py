@@ -1,0 +1,215 @@
+"""nerfstudio's side of the `nerfstudio` adapter (semal_plugin.integrations.nerfstudio.field):
+building its semantic model without LPIPS, and reading ns-train outputs (config.yml and
+checkpoints) as nerfstudio's eval_setup does, with every problem one InputError. nerfstudio is
+imported inside the functions, so that importing this module needs only the core.
+
+LPIPS: nerfstudio's models build torchmetrics' LPIPS, whose AlexNet weights are downloaded at first
+use. It is an image metric of nerfstudio's evaluation, which the adapter never runs, so every model
+built here has that metric left out (`without_lpips`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ...errors import InputError
+from ...scene import Scene
+from .frame import UNLABELLED, class_colours
+
+
+def require_nerfstudio() -> None:
+    try:
+        import nerfstudio  # noqa: F401
+    except ImportError:
+        raise InputError(
+            "model 'nerfstudio' needs nerfstudio, which is not installed: bash scripts/setup.sh --with-nerfstudio "
+            "(or pip install 'semal-plugin[nerfstudio]')"
+        ) from None
+
+
+class _LeftOut(nn.Module):
+    """Stands in for torchmetrics' LPIPS, whose weights would be downloaded: no weights, and it says so if used."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__()
+
+    def forward(self, *args, **kwargs):
+        raise RuntimeError("LPIPS was left out of this model by semal-plugin (its weights would be downloaded)")
+
+
+@contextlib.contextmanager
+def without_lpips():
+    """nerfstudio models built inside this block get `_LeftOut` instead of LPIPS (they import the
+    class from torchmetrics when they build their metrics)."""
+    import torchmetrics.image.lpip as lpip
+
+    real = lpip.LearnedPerceptualImagePatchSimilarity
+    lpip.LearnedPerceptualImagePatchSimilarity = _LeftOut
+    try:
+        yield
+    finally:
+        lpip.LearnedPerceptualImagePatchSimilarity = real
+
+
+def checkpoint_globals() -> list:
+    """What torch.load(weights_only=True) must be allowed beyond tensors to read nerfstudio's
+    checkpoints: a learning-rate scheduler's state holds numpy float64 scalars, nothing else does."""
+    from numpy.dtypes import Float64DType
+
+    core = np._core if hasattr(np, "_core") else np.core  # numpy 2 renamed the package
+    return [core.multiarray.scalar, np.dtype, Float64DType]
+
+
+def ns_model_config(cfg):
+    """nerfstudio's model config for our NerfstudioConfig `cfg`."""
+    from .model import SizedSemanticNerfWModelConfig
+
+    proposal = dict(num_levels=cfg.proposal_num_levels, log2_hashmap_size=cfg.proposal_log2_hashmap_size,
+                    hidden_dim=cfg.proposal_hidden_dim)
+    return SizedSemanticNerfWModelConfig(
+        proposal_net_args_list=[proposal | {"max_res": r} for r in cfg.proposal_max_res],
+        num_proposal_iterations=len(cfg.num_proposal_samples_per_ray),
+        semantic_loss_weight=cfg.semantic_loss_weight,
+        num_levels=cfg.num_levels,
+        max_res=cfg.max_res,
+        log2_hashmap_size=cfg.log2_hashmap_size,
+        num_proposal_samples_per_ray=tuple(cfg.num_proposal_samples_per_ray),
+        num_nerf_samples_per_ray=cfg.num_nerf_samples_per_ray,
+        eval_num_rays_per_chunk=cfg.render_chunk_rays,
+    )
+
+
+def build_model(model_config, classes: list[str], num_train_data: int, seed: int):
+    """A SemanticNerfWModel (or the model `model_config` names) on the CPU, weights from `seed`."""
+    from nerfstudio.data.dataparsers.base_dataparser import Semantics
+    from nerfstudio.data.scene_box import SceneBox
+
+    semantics = Semantics(filenames=[], classes=list(classes), colors=class_colours(len(classes)))
+    box = SceneBox(aabb=torch.tensor([[-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]]))
+    with without_lpips(), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return model_config.setup(scene_box=box, num_train_data=num_train_data, metadata={"semantics": semantics})
+
+
+class ConfigLoader:
+    """nerfstudio writes configs as YAML with Python tags; the model config in our checkpoints comes
+    back through a loader that constructs only nerfstudio's, semal_plugin's, pathlib's and
+    torch.optim's names (a checkpoint is data, read with weights_only)."""
+
+    ALLOWED = ("nerfstudio.", "semal_plugin.", "pathlib.", "torch.optim.")
+
+    @classmethod
+    def load(cls, text: str):
+        import yaml
+
+        class Loader(yaml.UnsafeLoader):
+            def find_python_name(self, name, mark):
+                if not name.startswith(cls.ALLOWED):
+                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio config name", mark)
+                return super().find_python_name(name, mark)
+
+            def find_python_module(self, name, mark):
+                if not name.startswith(cls.ALLOWED):
+                    raise yaml.constructor.ConstructorError(None, None, f"{name} is not a nerfstudio module", mark)
+                return super().find_python_module(name, mark)
+
+        return yaml.load(text, Loader=Loader)
+
+
+def read_trainer_config(path: Path):
+    """The TrainerConfig of an ns-train output, checked to be a semantic model with a checkpoint."""
+    from nerfstudio.engine.trainer import TrainerConfig
+    from nerfstudio.models.semantic_nerfw import SemanticNerfWModelConfig
+
+    if not path.is_file():
+        raise InputError(f"{path}: file not found (--model-config.nerfstudio-config names an ns-train output's config.yml)")
+    import yaml
+
+    try:
+        # As nerfstudio's eval_setup reads it: the output's dataparser may come from any plugin.
+        config = yaml.load(path.read_text(), Loader=yaml.Loader)
+    except Exception as e:  # noqa: BLE001 - yaml's and the tags' own errors
+        raise InputError(f"{path}: not a nerfstudio output's config.yml ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    if not isinstance(config, TrainerConfig):
+        raise InputError(f"{path}: not a nerfstudio output's config.yml (it holds no TrainerConfig)")
+    model = config.pipeline.model
+    if not isinstance(model, SemanticNerfWModelConfig):
+        raise InputError(f"{path}: model '{config.method_name}' ({type(model).__name__}) has no semantic head: train one with ns-train semantic-nerfw")
+    if not checkpoints(path, config):
+        raise InputError(f"{path}: no checkpoint in {path.parent / config.relative_model_dir} (step-*.ckpt)")
+    return config
+
+
+def checkpoints(path: Path, config) -> list[Path]:
+    """An output's checkpoints, oldest first; they lie beside its config.yml wherever it was moved."""
+    return sorted((path.parent / config.relative_model_dir).glob("step-*.ckpt"))
+
+
+@dataclass
+class LoadedOutput:
+    """An ns-train output's semantic model and what a field of our scene needs to use it."""
+
+    model: object
+    classes: list[str]  # the model's classes; the first `keep` are the scene's
+    keep: int
+    transform: np.ndarray  # [3, 4] its dataparser transform
+    scale: float
+    step: int
+
+
+def load_output(path: Path, scene: Scene) -> LoadedOutput:
+    """The semantic model of an ns-train output, as nerfstudio's eval_setup loads it (its dataparser
+    on its data builds the model; the latest checkpoint fills it), checked against `scene`."""
+    import pickle
+
+    from nerfstudio.configs.method_configs import all_methods
+
+    trainer = read_trainer_config(path)
+    if trainer.method_name in all_methods:
+        trainer.pipeline.datamanager._target = all_methods[trainer.method_name].pipeline.datamanager._target
+    try:
+        with without_lpips():
+            pipeline = trainer.pipeline.setup(device="cpu", test_mode="inference")
+    except InputError as e:
+        raise InputError(f"{path}: its data cannot be read ({e})") from None
+    except (OSError, AssertionError, ValueError) as e:
+        raise InputError(f"{path}: its data cannot be read ({type(e).__name__}: {e})") from None
+    ckpt = checkpoints(path, trainer)[-1]
+    try:
+        with torch.serialization.safe_globals(checkpoint_globals()):
+            loaded = torch.load(ckpt, map_location="cpu", weights_only=True)
+        pipe_state = loaded["pipeline"]
+        step = int(loaded["step"])
+    except (OSError, RuntimeError, EOFError, KeyError, TypeError, pickle.UnpicklingError) as e:
+        raise InputError(f"{ckpt}: not a readable nerfstudio checkpoint ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    model = pipeline.model
+    state = {k.removeprefix("_model.").removeprefix("module."): v for k, v in pipe_state.items() if k.startswith("_model.")}
+    model.update_to_step(step)
+    try:
+        result = model.load_state_dict(state, strict=False)
+    except RuntimeError as e:
+        raise InputError(f"{ckpt}: does not match the model of {path.name} ({str(e).splitlines()[-1].strip()})") from None
+    if result.missing_keys:
+        raise InputError(f"{ckpt}: does not match the model of {path.name} (it lacks {len(result.missing_keys)} of its tensors, e.g. {result.missing_keys[0]})")
+    classes = list(model.semantics.classes)
+    keep = scene_columns(classes, scene, path)
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    return LoadedOutput(model, classes, keep, outputs.dataparser_transform.double().numpy(), float(outputs.dataparser_scale), step)
+
+
+def scene_columns(classes: list[str], scene: Scene, path: Path) -> int:
+    """How many of the model's logits are the scene's classes: all, or all but semal-data's trailing
+    `unlabelled`; other classes are one InputError."""
+    keep = len(classes) - 1 if classes[-1:] == [UNLABELLED] and classes[:-1] == scene.class_names else len(classes)
+    if classes[:keep] != scene.class_names:
+        raise InputError(
+            f"{path}: the model's {len(classes)} classes ({', '.join(classes[:3])}, ...) are not the scene's "
+            f"{scene.num_classes} ({', '.join(scene.class_names[:3])}, ...)"
+        )
+    return keep
