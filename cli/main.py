@@ -255,25 +255,23 @@ def given_fields(argv: list[str]) -> set[str]:
     return names
 
 
-RESUMABLE = {"resume", "rounds", "device", "progress", "allow_partial"}  # what --resume may change of a stored run
-
-
 def resume_config(cmd: Run, given: set[str]) -> RunConfig:
-    """The stored config of the run in cmd.resume, with what resuming may change; a flag that
-    contradicts the stored run is refused by name."""
+    """The stored config of the run in cmd.resume, with what resuming may change (the
+    controller's RESUMABLE); a flag that contradicts the stored run is refused by name."""
+    from semal_plugin.loop.controller import RESUMABLE, resumed
     from semal_plugin.loop.rundir import RunDir
 
     rd = RunDir(cmd.resume)
     rd.require()
     stored = rd.read_config()
-    for name in sorted(given - RESUMABLE):
+    for name in sorted(given - {"resume", *RESUMABLE}):
         if name in {f.name for f in dataclasses.fields(RunConfig)} and getattr(cmd, name) != getattr(stored, name):
             flag = "--" + name.replace("_", "-") + (".*" if name == "model_config" else "")
             raise InputError(
                 f"{flag} contradicts the run in {cmd.resume} (stored: {getattr(stored, name)}); with --resume only "
                 "--rounds (more rounds), --device, --no-progress and --allow-partial may be given"
             )
-    return dataclasses.replace(
+    return resumed(
         stored,
         output=cmd.resume,
         rounds=cmd.rounds if "rounds" in given else stored.rounds,

@@ -1,7 +1,8 @@
 """The paper's experiments as one sweep: strategies x seeds (x granularities) on one scene.
 
 Each run is an independent, picklable RunConfig handed to an executor: in-process, a local process
-pool (`workers > 1`), or a Ray cluster (`backend="ray"`, semal_plugin.experiments.ray_sweep). Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
+pool (`workers > 1`), or a Ray cluster (`backend="ray"`, semal_plugin.experiments.ray_sweep).
+Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
 the round-0 pool by construction (it depends only on the seed); the first finished round 0 of a
 seed is also reused by the others (same pool, same training seed: the same field).
 """
@@ -19,7 +20,7 @@ from typing import Literal
 from ..atomic import atomic_write_json
 from ..errors import InputError
 from ..loop.config import Granularity, RunConfig
-from ..loop.controller import run
+from ..loop.controller import finished_rounds, run
 from ..loop.rundir import RunDir
 from ..strategies.base import get_strategy
 
@@ -44,7 +45,7 @@ class SweepConfig(RunConfig):
     workers: int = 1
     """runs in parallel (local processes, --backend local); 1 runs in this process"""
     backend: Literal["local", "ray"] = "local"
-    """local: this machine; ray: each round of each run is a Ray task (README, "Running a sweep on a cluster")"""
+    """local: this machine; ray: each round of each run is a Ray task (docs/cluster.md#running-a-sweep-on-a-cluster)"""
     address: str | None = None
     """Ray cluster to join ("auto", "ray://HOST:PORT"); default: start a local Ray instance"""
     cpus_per_run: float = 1.0
@@ -87,8 +88,7 @@ def sweep_specs(base: RunConfig, strategies: list[str], seeds: list[int], granul
 
 
 def run_is_finished(config: RunConfig) -> bool:
-    m = RunDir(config.output).read_metrics()
-    return bool(m) and len(m["rounds"]) >= config.rounds
+    return finished_rounds(config.output) >= config.rounds
 
 
 def _same_run(a: RunConfig, b: RunConfig) -> bool:

@@ -1,5 +1,5 @@
-"""`compare --backend ray`: the sweep as a Ray task graph, for clusters (README, "Running a sweep on
-a cluster").
+"""`compare --backend ray`: the sweep as a Ray task graph, for clusters
+(docs/cluster.md#running-a-sweep-on-a-cluster).
 
 Each task advances one run by one round, so a worker that dies costs one round, and Ray's task
 retries redo only that: per seed (and granularity) one task trains round 0; every strategy's run
@@ -23,7 +23,6 @@ from pathlib import Path
 
 from ..atomic import atomic_write_bytes
 from ..loop.config import RunConfig
-from ..loop.rundir import RunDir
 
 EXCLUDE = ("export",)  # exports are rebuilt from a run on demand; they do not travel
 
@@ -55,11 +54,6 @@ def unpack_run(data: bytes, path: Path) -> None:
             if not member.isfile() or rel.is_absolute() or ".." in rel.parts:
                 continue
             atomic_write_bytes(Path(path) / rel, tar.extractfile(member).read())
-
-
-def finished_rounds(path: Path) -> int:
-    m = RunDir(path).read_metrics() if (Path(path) / "config.json").exists() else None
-    return len(m["rounds"]) if m else 0
 
 
 def _round0(spec: RunConfig, threads: int) -> bytes:
@@ -111,6 +105,8 @@ def run_sweep_ray(specs: list[RunConfig], address: str | None, cpus_per_run: flo
     directories. Raises SweepFailed after the other runs finished if any run failed."""
     import ray
     from rich.progress import Progress
+
+    from ..loop.controller import finished_rounds
 
     connect(address)
     options = dict(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=3)

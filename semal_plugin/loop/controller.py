@@ -2,7 +2,7 @@
 
 With `oracle="person"` the loop stops at every labelling step (before round 0 for the random
 initial pool, after each selection) and goes on with --resume once a person has labelled the
-step's regions (`semal-plugin label`; README, Labelling with a person).
+step's regions (`semal-plugin label`; docs/labelling.md#the-labelling-page).
 
 A run is a pure function of its resolved RunConfig: config in, run directory out (layout in
 semal_plugin.loop.rundir), so a sweep can hand runs to any executor.
@@ -101,137 +101,202 @@ def dataset_summary(config: RunConfig, scene: Scene, regions: Regions) -> dict:
     }
 
 
-def run(config: RunConfig, resume: bool = False, console: Console | None = None) -> Path:
-    """Run (or resume) the active-learning loop; returns the run directory."""
-    console = console or Console()
-    config = config.resolved()
-    config.validate()
-    rd = RunDir(config.output)
-    check_output(rd, resume)
-    stored_rounds = None
-    if resume:
-        # The stored config, with what resuming may change: more rounds, the device, the progress bar.
-        stored = rd.read_config()
-        stored_rounds = stored.rounds
-        config = dataclasses.replace(
-            stored, rounds=config.rounds, device=config.device, progress=config.progress, allow_partial=config.allow_partial
-        )
-        finished = len((rd.read_metrics() or {"rounds": []})["rounds"])
-        if config.rounds < finished:
-            raise InputError(f"{rd.path} has {finished} finished rounds; --rounds {config.rounds} would leave some out")
-    if config.allow_partial and config.oracle != "person":
-        raise InputError("--allow-partial applies only to --oracle person runs (the ground truth labels every region)")
-    adapter = get_adapter(config.model)
-    if not adapter.trainable:  # refuse before anything is written to the run directory
-        raise InputError(f"model '{config.model}' renders a field but cannot train one, and every round retrains: choose a trainable --model")
-    strategy = get_strategy(config.strategy)
-    device = resolve_device(config.device)
-    scene = working_scene(config)
-    adapter.check_scene(scene, config.model_config)
-    train_labels = scene.labels[scene.train_ids]
-    regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
-    person = config.oracle == "person"
-    oracle = None if person else GroundTruthOracle(train_labels, regions)
-    R = regions.num_regions
-    check_budget(config, R)
-    if person:
-        from ..labelling.store import LabelStore
+def finished_rounds(path: Path) -> int:
+    """The rounds a run directory has finished: the rows of its metrics.json (0 without one)."""
+    m = RunDir(path).read_metrics()
+    return len(m["rounds"]) if m else 0
 
-        store = LabelStore(rd, regions)
-        checked = resume and check_step_labelled(store, len((rd.read_metrics() or {"rounds": []})["rounds"]), config)
-    if not len(scene.test_ids) and config.progress:
-        console.print(f"[yellow]scene '{scene.name}' has no held-out test frames: rounds are trained and select, but mIoU is not evaluated (null)[/]")
 
-    try:
-        rd.path.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{rd.path}: cannot create the run directory ({e.strerror})") from None
-    if not resume:
-        rd.write_config(config)
-        regions.save(rd.regions_path)
-    elif config.rounds != stored_rounds:
-        rd.write_config(config)  # more rounds than stored: config.json says what the run now is
-    metrics = rd.read_metrics() or {"dataset": dataset_summary(config, scene, regions), "rounds": []}
+RESUMABLE = ("rounds", "device", "progress", "allow_partial")
+"""What resuming may change of a stored run: more rounds, the device, the progress bar,
+--allow-partial. Everything else is the stored config's (`semal-plugin run --resume` refuses flags
+that contradict it)."""
 
-    # The pool of round k: the random initial set plus every earlier selection (rundir docstring).
-    if rd.initial_path.exists():
-        initial = rd.load_ids(rd.initial_path)
-    else:
-        initial = np.random.default_rng(config.seed).choice(R, size=min(R, budget(config.initial_fraction, R)), replace=False)
-        rd.save_ids(rd.initial_path, np.sort(initial))
-    pool = LabelledPool(R)
-    pool.add(initial, 0)
-    start = len(metrics["rounds"])
-    k_batch = budget(config.round_fraction, R)
 
-    def select(field: FieldModel, k: int, row: dict) -> np.ndarray:
+def resumed(stored: RunConfig, **changes) -> RunConfig:
+    """The stored config of a run with what resuming may change (RESUMABLE, and `output`: where
+    the run directory lies now) replaced by `changes`."""
+    other = set(changes) - {*RESUMABLE, "output"}
+    if other:
+        raise ValueError(f"resuming cannot change {', '.join(sorted(other))} of a stored run")
+    return dataclasses.replace(stored, **changes)
+
+
+class Loop:
+    """One run of the active-learning loop (paper Alg. 1) as named steps, which `run` takes in
+    this order:
+
+    - `open`: the config (the stored one with RESUMABLE changes when resuming), the model, strategy,
+      scene, regions and oracle, and every check; nothing is written before it returns.
+    - `write`: the run directory with its config, regions and metrics, and the random initial pool.
+    - `replay`: the pool as the finished rounds left it (each one's selection, made again where a
+      finished round arrived without one: compare shares round 0 between runs).
+    - `waits(k)`: with a person as the oracle, whether round k must stop for labels.
+    - `round(k)`: round k's field trained on the pool, saved and evaluated; then `select`, where it
+      picks the regions of round k+1; pool and metrics written.
+
+    The files of a run and their order are in semal_plugin.loop.rundir.
+    """
+
+    def __init__(self, config: RunConfig, resume: bool = False, console: Console | None = None):
+        self.config, self.resume = config, resume
+        self.console = console or Console()
+        self.field: FieldModel | None = None
+        self.oracle = None  # GroundTruthOracle; PersonOracle of the round, once a round has begun
+        self.store = None  # the person's labels (LabelStore), with --oracle person
+        self.checked = False  # --resume of a person's run: check_step_labelled let its step through
+
+    def run(self) -> Path:
+        """Every step in turn; returns the run directory."""
+        self.open()
+        self.write()
+        self.replay()
+        for k in range(self.start, self.config.rounds):
+            if self.waits(k):
+                return self.rd.path
+            self.round(k)
+        self.pool.save(self.rd.pool_path)
+        return self.rd.path
+
+    def open(self) -> None:
+        config = self.config.resolved()
+        config.validate()
+        self.rd = rd = RunDir(config.output)
+        check_output(rd, self.resume)
+        self.stored_rounds = None
+        if self.resume:
+            stored = rd.read_config()
+            self.stored_rounds = stored.rounds
+            config = resumed(stored, **{name: getattr(config, name) for name in RESUMABLE})
+            finished = finished_rounds(rd.path)
+            if config.rounds < finished:
+                raise InputError(f"{rd.path} has {finished} finished rounds; --rounds {config.rounds} would leave some out")
+        if config.allow_partial and config.oracle != "person":
+            raise InputError("--allow-partial applies only to --oracle person runs (the ground truth labels every region)")
+        self.config = config
+        self.adapter = get_adapter(config.model)
+        if not self.adapter.trainable:  # refuse before anything is written to the run directory
+            raise InputError(f"model '{config.model}' renders a field but cannot train one, and every round retrains: choose a trainable --model")
+        self.strategy = get_strategy(config.strategy)
+        self.device = resolve_device(config.device)
+        self.scene = scene = working_scene(config)
+        self.adapter.check_scene(scene, config.model_config)
+        self.regions = regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
+        self.person = config.oracle == "person"
+        if not self.person:
+            self.oracle = GroundTruthOracle(scene.labels[scene.train_ids], regions)
+        check_budget(config, regions.num_regions)
+        if self.person:
+            from ..labelling.store import LabelStore
+
+            self.store = LabelStore(rd, regions)
+            self.checked = self.resume and check_step_labelled(self.store, finished_rounds(rd.path), config)
+        if not len(scene.test_ids) and config.progress:
+            self.console.print(f"[yellow]scene '{scene.name}' has no held-out test frames: rounds are trained and select, but mIoU is not evaluated (null)[/]")
+
+    def write(self) -> None:
+        config, rd, R = self.config, self.rd, self.regions.num_regions
+        try:
+            rd.path.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise InputError(f"{rd.path}: cannot create the run directory ({e.strerror})") from None
+        if not self.resume:
+            rd.write_config(config)
+            self.regions.save(rd.regions_path)
+        elif config.rounds != self.stored_rounds:
+            rd.write_config(config)  # more rounds than stored: config.json says what the run now is
+        self.metrics = rd.read_metrics() or {"dataset": dataset_summary(config, self.scene, self.regions), "rounds": []}
+        # The pool of round k: the random initial set plus every earlier selection (rundir docstring).
+        if rd.initial_path.exists():
+            initial = rd.load_ids(rd.initial_path)
+        else:
+            initial = np.random.default_rng(config.seed).choice(R, size=min(R, budget(config.initial_fraction, R)), replace=False)
+            rd.save_ids(rd.initial_path, np.sort(initial))
+        self.pool = LabelledPool(R)
+        self.pool.add(initial, 0)
+        self.start = len(self.metrics["rounds"])
+        self.k_batch = budget(config.round_fraction, R)
+
+    def replay(self) -> None:
+        rd = self.rd
+        for j in range(self.start):
+            if j + 1 < self.config.rounds:
+                if not rd.selected_path(j).exists():  # a round finished elsewhere (compare shares round 0)
+                    self.select(self.adapter.load(rd.checkpoint(j), self.device), j, self.metrics["rounds"][j])
+                self.pool.add(rd.load_ids(rd.selected_path(j)), j + 1)
+
+    def waits(self, k: int) -> bool:
+        """With a person as the oracle: True (pool saved, what to do printed) when regions of
+        labelling step k are not labelled yet; else round k's labels become the oracle."""
+        if not self.person:
+            return False
+        waiting = self.store.unlabelled(k)
+        if len(waiting) and not (self.checked and k == self.start):  # check_step_labelled let this step through
+            self.pool.save(self.rd.pool_path)
+            self.console.print(
+                f"Round {k} waits for a person: label the {len(waiting)} regions of labelling step {k} with "
+                f"`semal-plugin label --run {self.rd.path}`, then go on with `semal-plugin run --resume {self.rd.path}`.",
+                soft_wrap=True, markup=False, highlight=False,
+            )
+            return True
+        self.oracle = PersonOracle(self.store.read_all(), self.regions)
+        return False
+
+    def round(self, k: int) -> None:
+        config, rd, pool = self.config, self.rd, self.pool
+        row = {
+            "round": k,
+            "labelled_regions": int(pool.labelled.sum()),
+            "labelled_fraction": self.oracle.labelled_fraction(pool),
+            "spent_fraction": spent_fraction(self.regions, pool),
+        }
+        torch.manual_seed(config.seed)
+        if self.field is None or config.retrain == "scratch":
+            if config.retrain == "warm" and k > 0 and rd.checkpoint(k - 1).exists():
+                self.field = self.adapter.load(rd.checkpoint(k - 1), self.device)
+            else:
+                self.field = self.adapter.create(self.scene, config.model_config, self.device, config.seed)
+        if config.progress:
+            self.console.print(f"[bold]round {k}[/]: {row['labelled_regions']} regions labelled ({100 * row['labelled_fraction']:.2f}% of pixels)")
+        t0 = time.perf_counter()
+        self.field.fit(self.scene, self.oracle.label_maps(pool), progress=config.progress)
+        row["train_seconds"] = time.perf_counter() - t0
+        rd.save_field(self.field, k)
+        t0 = time.perf_counter()
+        row.update(evaluate(self.field, self.scene, config.eval_frames(self.scene)))
+        row["eval_seconds"] = time.perf_counter() - t0
+        row["score_seconds"] = row["select_seconds"] = 0.0
+        if k + 1 < config.rounds:
+            pool.add(self.select(self.field, k, row), k + 1)
+        pool.save(rd.pool_path)
+        self.metrics["rounds"].append(row)
+        rd.write_metrics(self.metrics)
+        if config.progress:
+            self.console.print(rounds_table(self.metrics))
+
+    def select(self, field: FieldModel, k: int, row: dict) -> np.ndarray:
         """Round k's field picks the regions of round k+1 (kept if a stopped run already chose)."""
+        config, rd, pool = self.config, self.rd, self.pool
         if rd.selected_path(k).exists():
             return rd.load_ids(rd.selected_path(k))
         t0 = time.perf_counter()
-        void_aware = config.void_aware and "entropy" in strategy.needs
-        needs = strategy.needs | ({"centroids"} if void_aware else set())
-        stats = score_pool(field, scene, regions, pool.labelled, needs, config.pixels_per_region, seed=config.seed + k)
+        void_aware = config.void_aware and "entropy" in self.strategy.needs
+        needs = self.strategy.needs | ({"centroids"} if void_aware else set())
+        stats = score_pool(field, self.scene, self.regions, pool.labelled, needs, config.pixels_per_region, seed=config.seed + k)
         if void_aware:  # expected entropy of the pixels that will get a label (loop.void)
-            known = (oracle or PersonOracle(store.read_all(), regions)).void_share(pool)
+            known = (self.oracle or PersonOracle(self.store.read_all(), self.regions)).void_share(pool)
             stats.entropy = stats.entropy * (1.0 - void_estimate(stats.centroids, pool.labelled, known))
         row["score_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        chosen = strategy.select(stats, k_batch, np.random.default_rng([config.seed, k]))
+        chosen = self.strategy.select(stats, self.k_batch, np.random.default_rng([config.seed, k]))
         row["select_seconds"] = time.perf_counter() - t0
         rd.save_ids(rd.selected_path(k), chosen)
         return chosen
 
-    for j in range(start):
-        if j + 1 < config.rounds:
-            if not rd.selected_path(j).exists():  # a round finished elsewhere (compare shares round 0)
-                select(adapter.load(rd.checkpoint(j), device), j, metrics["rounds"][j])
-            pool.add(rd.load_ids(rd.selected_path(j)), j + 1)
 
-    field = None
-    for k in range(start, config.rounds):
-        if person:
-            waiting = store.unlabelled(k)
-            if len(waiting) and not (checked and k == start):  # check_step_labelled let this step through
-                pool.save(rd.pool_path)
-                console.print(
-                    f"Round {k} waits for a person: label the {len(waiting)} regions of labelling step {k} with "
-                    f"`semal-plugin label --run {rd.path}`, then go on with `semal-plugin run --resume {rd.path}`.",
-                    soft_wrap=True, markup=False, highlight=False,
-                )
-                return rd.path
-            oracle = PersonOracle(store.read_all(), regions)
-        row = {
-            "round": k,
-            "labelled_regions": int(pool.labelled.sum()),
-            "labelled_fraction": oracle.labelled_fraction(pool),
-            "spent_fraction": spent_fraction(regions, pool),
-        }
-        torch.manual_seed(config.seed)
-        if field is None or config.retrain == "scratch":
-            if config.retrain == "warm" and k > 0 and rd.checkpoint(k - 1).exists():
-                field = adapter.load(rd.checkpoint(k - 1), device)
-            else:
-                field = adapter.create(scene, config.model_config, device, config.seed)
-        if config.progress:
-            console.print(f"[bold]round {k}[/]: {row['labelled_regions']} regions labelled ({100 * row['labelled_fraction']:.2f}% of pixels)")
-        t0 = time.perf_counter()
-        field.fit(scene, oracle.label_maps(pool), progress=config.progress)
-        row["train_seconds"] = time.perf_counter() - t0
-        rd.save_field(field, k)
-        t0 = time.perf_counter()
-        row.update(evaluate(field, scene, config.eval_frames(scene)))
-        row["eval_seconds"] = time.perf_counter() - t0
-        row["score_seconds"] = row["select_seconds"] = 0.0
-        if k + 1 < config.rounds:
-            pool.add(select(field, k, row), k + 1)
-        pool.save(rd.pool_path)
-        metrics["rounds"].append(row)
-        rd.write_metrics(metrics)
-        if config.progress:
-            console.print(rounds_table(metrics))
-    pool.save(rd.pool_path)
-    return rd.path
+def run(config: RunConfig, resume: bool = False, console: Console | None = None) -> Path:
+    """Run (or resume) the active-learning loop; returns the run directory."""
+    return Loop(config, resume, console).run()
 
 
 def rounds_table(metrics: dict) -> Table:
