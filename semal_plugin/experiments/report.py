@@ -7,7 +7,8 @@
 - ``reduction.json`` / ``reduction.md``: the labelled fraction at which each strategy's mean curve
   reaches Random's mean mIoU at the final budget, by linear interpolation between rounds (Table 1).
 - ``reduction_spent.json`` / ``reduction_spent.md``: the same against the spent fraction (share of
-  all training pixels shown to the annotator, void included; README, "Void") when the runs record it.
+  all training pixels shown to the annotator, void included; docs/departures.md#void-aware-selection)
+  when the runs record it.
 - ``ablation.md`` when the ablation variants ran (Table 3), ``granularity.md`` when both
   granularities ran (Table 2).
 
