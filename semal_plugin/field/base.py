@@ -1,7 +1,9 @@
-"""The seam of semal-plugin: `FieldModel`, its config and presets, `RenderOutput`, the adapter lookup.
+"""The seam of semal-plugin: `FieldModel`, its config and presets, `RenderOutput`, the adapter lookup,
+and the optional capabilities a field may declare (`TrainsInSteps`, `ExportsOnnx`).
 
 Adapters know radiance fields and nothing else: they see a `Scene` and per-frame label maps
-(-1 = not labelled), never regions, strategies or budgets.
+(-1 = not labelled), never regions, strategies or budgets. The contract, method by method, is
+docs/extending.md#the-fieldmodel-contract; the capabilities are docs/extending.md#optional-capabilities.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -123,6 +125,27 @@ class FieldModel(ABC):
         w, h = scene.image_size
         o, d = frame_rays(scene.intrinsics[frame], scene.poses[frame], w, h)
         return self.render_rays(*to_tensors(o, d, self.device))
+
+
+@runtime_checkable
+class TrainsInSteps(Protocol):
+    """A field whose training splits into a setup and steps (`VolumetricField` is one): `bench train`
+    times the steps alone; a field without it is timed through `fit` (docs/extending.md#optional-capabilities)."""
+
+    def prepare_training(self, scene: Scene, labels: np.ndarray) -> Any:
+        """What `fit` sets up before its first step (training frames on the device, ...), for `train_steps`."""
+
+    def train_steps(self, data: Any, steps: int, progress: bool = False) -> TrainStats:
+        """`steps` optimisation steps on what `prepare_training` returned, continuing from the current weights."""
+
+
+@runtime_checkable
+class ExportsOnnx(Protocol):
+    """A field that writes itself as ONNX for the `onnx` adapter (`export --onnx`;
+    docs/extending.md#optional-capabilities)."""
+
+    def export_onnx(self, path: Path) -> None:
+        """Write the field to `path` as the `onnx` adapter reads it."""
 
 
 def get_adapter(name: str) -> type[FieldModel]:

@@ -1,6 +1,6 @@
 """The in-memory scene every part of semal-plugin works on.
 
-Conventions (README, Data layout): camera-to-world 4x4 poses in the OpenCV convention
+Conventions (docs/architecture.md#data-layout; for adapters docs/extending.md#the-fieldmodel-contract): camera-to-world 4x4 poses in the OpenCV convention
 (x right, y down, z forward), pixel centres at +0.5, labels 0..C-1 with -1 for void.
 Depth is z-depth in metres (0 = no measurement), which is also what the rendered depth of
 `semal_plugin.field.sampling` returns, because ray directions have unit camera-z.
@@ -84,8 +84,57 @@ class Scene:
         w0, h0 = self.image_size
         return self.resized(max(1, round(w0 / factor)), max(1, round(h0 / factor)))
 
+    def points(self, frames: np.ndarray | None = None, max_points: int = 4_000_000) -> np.ndarray | None:
+        """World points back-projected from the sensor depth of `frames` (default: the training
+        frames), [P,3] float32, or None without depth (`scene_points`)."""
+        return scene_points(self, self.train_ids if frames is None else frames, max_points)
+
+    def bounds(self, frames: np.ndarray | None = None, points: np.ndarray | None = None) -> np.ndarray:
+        """[2, 3] float32 world box (min, max) of the scene as the training frames (or `frames`) see
+        it: the box of `points` (default: `self.points(frames)`) where there is depth, else the view
+        frusta cut at `far` (`scene_bounds`). The box `VolumetricField.create` gives its networks."""
+        frames = self.train_ids if frames is None else frames
+        return scene_bounds(self, frames, self.points(frames) if points is None else points)
+
     def class_pixel_shares(self, frames: np.ndarray | None = None) -> np.ndarray:
         """Share of non-void pixels per class over the given frames (all by default)."""
         lab = self.labels if frames is None else self.labels[frames]
         counts = np.bincount(lab[lab >= 0].ravel(), minlength=self.num_classes).astype(np.float64)
         return counts / max(counts.sum(), 1.0)
+
+
+def scene_points(scene: Scene, frames: np.ndarray, max_points: int = 4_000_000) -> np.ndarray | None:
+    """World points back-projected from the sensor depth of `frames` ([P,3] float32), or None.
+    A regular pixel stride keeps at most ~max_points points."""
+    from ..geometry.rays import pixel_rays, ray_points  # torch stays unimported until asked for
+
+    if scene.depths is None:
+        return None
+    w, h = scene.image_size
+    stride = max(1, int(np.ceil(np.sqrt(len(frames) * w * h / max_points))))
+    v, u = np.meshgrid(np.arange(0, h, stride), np.arange(0, w, stride), indexing="ij")
+    out = []
+    for f in frames:
+        z = scene.depths[f][v, u].ravel()
+        ok = z > 0
+        if not ok.any():
+            continue
+        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], u.ravel()[ok], v.ravel()[ok])
+        out.append(ray_points(o, d, z[ok]))
+    return np.concatenate(out).astype(np.float32) if out else None
+
+
+def scene_bounds(scene: Scene, frames: np.ndarray, points: np.ndarray | None) -> np.ndarray:
+    """[2, 3] world box of the scene: observed points when there is depth, else every frame's view
+    frustum cut at `far` (corner rays), which is loose but always contains the visible scene."""
+    from ..geometry.rays import pixel_rays
+
+    if points is not None and len(points):
+        return np.stack([points.min(0), points.max(0)]).astype(np.float32)
+    w, h = scene.image_size
+    pts = []
+    for f in frames:
+        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], np.array([0, w - 1, 0, w - 1]), np.array([0, 0, h - 1, h - 1]))
+        pts += [o, o + d * scene.near, o + d * scene.far]
+    pts = np.concatenate(pts)
+    return np.stack([pts.min(0), pts.max(0)]).astype(np.float32)
