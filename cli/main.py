@@ -1,10 +1,12 @@
-"""`semal-plugin`: run, compare, export, view, info, bench {train,render,select,score,run},
-label {serve,export,import} (`label --run DIR` serves).
+"""`semal-plugin`: run, compare, export, view, info, check-adapter, check-strategy,
+bench {train,render,select,score,run}, label {serve,export,import} (`label --run DIR` serves).
 
 tyro builds every command from the dataclasses below; the commands that train a model embed that
 model's own config dataclass as `--model-config.*` flags, with the chosen preset's values as
-defaults (`semal-plugin run --model hash_grid --preset fast --model-config.steps 3000`). Bad input
-ends with one sentence naming the file and the problem on stderr, and exit status 2.
+defaults (`semal-plugin run --model hash_grid --preset fast --model-config.steps 3000`). Every field
+has a docstring of its own: tyro shows it in --help (and would attach a comment to every field that
+follows it). Bad input ends with one sentence naming the file and the problem on stderr, and exit
+status 2.
 """
 
 from __future__ import annotations
@@ -23,8 +25,10 @@ from rich.console import Console
 from semal_plugin.errors import InputError
 from semal_plugin.experiments.compare import SweepConfig
 from semal_plugin.experiments.ray_sweep import SweepFailed
-from semal_plugin.field import FieldConfig, get_adapter
+from semal_plugin.field import get_adapter
 from semal_plugin.loop.config import DataKind, Granularity, Oracle, RunConfig
+from semal_plugin.testing.cli import CheckAdapter, CheckStrategy, check_plugin
+from semal_plugin.tools.bench_commands import BENCH, bench_command
 
 
 @dataclass
@@ -39,13 +43,16 @@ class Run(RunConfig):
 class Compare(SweepConfig):
     """Run strategies x seeds (x granularities) and write the paper's figures and tables."""
 
-    # Set per run by the sweep (--strategies, --seeds, --granularities).
     strategy: tyro.conf.Suppress[str] = "maxmin"
+    """set per run by the sweep (--strategies)"""
     seed: tyro.conf.Suppress[int] = 0
+    """set per run by the sweep (--seeds)"""
     granularity: tyro.conf.Suppress[Granularity] = "superpixel"
-    # A sweep is labelled by the ground truth (a person labels one run: `run --oracle person`).
+    """set per run by the sweep (--granularities)"""
     oracle: tyro.conf.Suppress[Oracle] = "ground_truth"
+    """a sweep is labelled by the ground truth (a person labels one run: `run --oracle person`)"""
     allow_partial: tyro.conf.Suppress[bool] = False
+    """only for --oracle person, which a sweep does not use"""
 
 
 @dataclass
@@ -53,10 +60,13 @@ class Export:
     """Write the selection of a round as PNG overlays, masks, entropy maps and PLY files."""
 
     run: Path
+    """the run directory"""
     round: int | None = None
     """default: the latest round that made a selection"""
     output: Path | None = None
+    """default: <run>/export/round<k>"""
     device: str = "auto"
+    """where the round's field renders: auto (CUDA when present), cpu, cuda, cuda:N"""
     onnx: bool = False
     """also write the round's field as field.onnx (the `onnx` adapter renders it)"""
 
@@ -66,7 +76,9 @@ class View:
     """Open an exported selection in the Open3D viewer (or say how to)."""
 
     run: Path
+    """the run directory (run `export` first)"""
     round: int | None = None
+    """default: the latest round that made a selection (exported first where it is not yet)"""
 
 
 @dataclass
@@ -74,79 +86,13 @@ class Info:
     """Describe a scene: frames, image size, intrinsics, classes with pixel shares, depth range."""
 
     data: DataKind = "synthetic"
+    """the scene's kind: the built-in room (synthetic), replica, scannet or nerfstudio"""
     data_path: Path | None = None
+    """scene directory; for synthetic, default: the cached built-in room of --scene-seed"""
     scene_seed: int = 0
+    """which built-in synthetic room (only for --data synthetic without --data-path)"""
     json: bool = False
-
-
-@dataclass
-class BenchTrain:
-    """Training rays/s (forward, backward, optimiser step), samples per ray, FLOP rate, peak memory."""
-
-    model: str = "hash_grid"
-    preset: str = "fast"
-    model_config: FieldConfig = field(default_factory=FieldConfig)
-    steps: int = 30
-    """timed optimisation steps (after a warm-up of a tenth as many)"""
-    data: DataKind = "synthetic"
-    data_path: Path | None = None
-    """the scene to train on, at the model's working width (default: the built-in room)"""
-    scene_frames: int | None = None
-    """frames of the built-in room (as `run --scene-frames`; 900 = the paper's 180 training frames)"""
-    device: str = "auto"
-    json: bool = False
-
-
-@dataclass
-class BenchRender:
-    """Rendering rays/s and peak memory."""
-
-    model: str = "hash_grid"
-    preset: str = "fast"
-    model_config: FieldConfig = field(default_factory=FieldConfig)
-    rays: int = 65536
-    data: DataKind = "synthetic"
-    data_path: Path | None = None
-    """the scene whose test frames are rendered, at the model's working width (default: the built-in room)"""
-    scene_frames: int | None = None
-    """frames of the built-in room (as `run --scene-frames`)"""
-    device: str = "auto"
-    json: bool = False
-
-
-@dataclass
-class BenchSelect:
-    """Seconds for one selection on a synthetic pool; with --scaling at three pool sizes."""
-
-    strategy: str = "maxmin"
-    regions: int = 54000
-    k: int = 2700
-    feature_dim: int = 25
-    scaling: bool = False
-    json: bool = False
-
-
-@dataclass
-class BenchScore:
-    """Seconds to score every region of a scene's training frames (PoolStats for a strategy)."""
-
-    model: str = "hash_grid"
-    preset: str = "fast"
-    model_config: FieldConfig = field(default_factory=FieldConfig)
-    strategy: str = "maxmin"
-    frames: int = 180
-    width: int = 320
-    height: int = 240
-    train_steps: int = 200
-    device: str = "auto"
-    json: bool = False
-
-
-@dataclass
-class BenchRun(RunConfig):
-    """Wall time and peak memory of a whole run (default: the README's main job)."""
-
-    json: bool = False
+    """print JSON instead of a table"""
 
 
 @dataclass
@@ -154,11 +100,13 @@ class LabelServe:
     """Serve the labelling page for a step of an --oracle person run (`semal-plugin label --run DIR`)."""
 
     run: Path
+    """the run directory of an --oracle person run"""
     round: int | None = None
     """labelling step: 0 = the random initial pool, k = what round k-1 selected; default: the latest not fully labelled"""
     port: int = 8765
     """0 = any free port"""
     host: str = "127.0.0.1"
+    """the address the page listens on (127.0.0.1: this machine only)"""
 
 
 @dataclass
@@ -166,8 +114,11 @@ class LabelExport:
     """Write a step's frames, masks of the regions to label and a manifest, for another labelling tool."""
 
     run: Path
+    """the run directory of an --oracle person run"""
     format: Literal["png"] = "png"
+    """png: the frames, masks of the regions to label, a region-index map, CVAT's labelmap.txt and manifest.json"""
     round: int | None = None
+    """labelling step; default: the latest not fully labelled"""
     output: Path | None = None
     """default: <run>/label-export/<step>"""
 
@@ -177,13 +128,16 @@ class LabelImport:
     """Check and record label PNGs (one per frame, the export's encoding) for a step."""
 
     run: Path
+    """the run directory of an --oracle person run"""
     labels: Path
+    """folder of label PNGs, one per frame, encoded as `label export` writes them"""
     round: int | None = None
+    """labelling step; default: the latest not fully labelled"""
 
 
 LABEL = {"serve": LabelServe, "export": LabelExport, "import": LabelImport}
-COMMANDS = {"run": Run, "compare": Compare, "export": Export, "view": View, "info": Info}
-BENCH = {"train": BenchTrain, "render": BenchRender, "select": BenchSelect, "score": BenchScore, "run": BenchRun}
+COMMANDS = {"run": Run, "compare": Compare, "export": Export, "view": View, "info": Info,
+            "check-adapter": CheckAdapter, "check-strategy": CheckStrategy}
 
 
 def _scan_model(argv: list[str]) -> tuple[str | None, str | None]:
@@ -224,20 +178,6 @@ def command_type(argv: list[str]):
     bench = Annotated[union(BENCH), sub("bench", description="Speed and memory, measured.")]
     label = Annotated[union(LABEL), sub("label", description="A person labels a step of an --oracle person run.")]
     return Union[union(COMMANDS), bench, label]  # noqa: UP007
-
-
-def _emit(console: Console, result: dict, as_json: bool, title: str) -> None:
-    if as_json:
-        print(json.dumps(result))
-        return
-    from rich.table import Table
-
-    t = Table(title=title)
-    t.add_column("metric")
-    t.add_column("value", justify="right")
-    for k, v in result.items():
-        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    console.print(t)
 
 
 def _run_config(cmd) -> RunConfig:
@@ -281,18 +221,7 @@ def resume_config(cmd: Run, given: set[str]) -> RunConfig:
     )
 
 
-def _bench_scene(cmd):
-    """The scene a bench command names, as `run` would load it for that model config."""
-    from semal_plugin.loop.config import working_scene
-
-    config = RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path, scene_frames=cmd.scene_frames)
-    config.resolved().validate()
-    return working_scene(config.resolved())
-
-
 def handle(cmd, argv: list[str]) -> int:
-    from semal_plugin.tools import bench
-
     console = Console()
     if isinstance(cmd, Run):
         from semal_plugin.loop.controller import run
@@ -322,34 +251,14 @@ def handle(cmd, argv: list[str]) -> int:
             print(json.dumps(info))
         else:
             console.print(info_table(info))
-    elif isinstance(cmd, BenchTrain):
-        from semal_plugin.tools.bench_fields import bench_train
-
-        res = bench_train(cmd.model, cmd.model_config, steps=cmd.steps, device=cmd.device, scene=_bench_scene(cmd))
-        _emit(console, res, cmd.json, "bench train")
-    elif isinstance(cmd, BenchRender):
-        from semal_plugin.tools.bench_fields import bench_render
-
-        res = bench_render(cmd.model, cmd.model_config, rays=cmd.rays, device=cmd.device, scene=_bench_scene(cmd))
-        _emit(console, res, cmd.json, "bench render")
-    elif isinstance(cmd, BenchSelect):
-        from semal_plugin.tools.bench_select import bench_select, bench_select_scaling
-
-        if cmd.scaling:
-            rows = bench_select_scaling(cmd.strategy, k_fraction=cmd.k / cmd.regions)
-            res = {f"seconds_at_{r['regions']}": r["seconds"] for r in rows} | {"strategy": cmd.strategy}
-        else:
-            res = bench_select(cmd.strategy, cmd.regions, cmd.k, feature_dim=cmd.feature_dim)
-        _emit(console, res, cmd.json, "bench select")
-    elif isinstance(cmd, BenchScore):
-        res = bench.score(cmd.model, cmd.model_config, cmd.strategy, cmd.frames, cmd.width, cmd.height, cmd.train_steps, cmd.device)
-        _emit(console, res, cmd.json, "bench score")
+    elif isinstance(cmd, (CheckAdapter, CheckStrategy)):
+        return check_plugin(cmd, console)
+    elif isinstance(cmd, tuple(BENCH.values())):
+        bench_command(cmd, console)
     elif isinstance(cmd, (LabelServe, LabelExport, LabelImport)):
         from semal_plugin.labelling.cli import label_command
 
         label_command(cmd, console)
-    elif isinstance(cmd, BenchRun):
-        _emit(console, bench.run(_run_config(cmd)), cmd.json, "bench run")
     return 0
 
 

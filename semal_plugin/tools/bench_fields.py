@@ -11,19 +11,21 @@ network's own layer shapes as plain GEMMs (`layer_gemm_gflops`), the most its ML
 Where the field computes in bf16, a bf16 matmul is timed too (`bf16_matmul_gflops`).
 
 Every result carries what its figures depend on (tools.machine) and the precision the field
-computed in.
+computed in. How to read and take these figures: docs/performance.md#how-to-measure.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import resource
 import time
 
 import numpy as np
 import torch
 
-from ..field import FieldConfig, get_adapter, resolve_device
-from ..field.renderer import VolumetricConfig
+from ..field import FieldConfig, VolumetricField, get_adapter, resolve_device
+from ..field.base import TrainsInSteps
+from ..field.renderer import VolumetricRenderer
 from ..field.trainer import compiles
 from ..geometry.rays import frame_rays
 from ..scene import Scene
@@ -105,14 +107,21 @@ def bench_train(
 ) -> dict:
     """Training speed over `steps` steps (forward, backward, optimiser step) after a short warm-up,
     with full labels. matmul: also time the yardstick matmul and report "flop_efficiency"
-    (on by default, so that an efficiency ratio comes with every rate)."""
+    (on by default, so that an efficiency ratio comes with every rate).
+
+    A field that is not `TrainsInSteps` (docs/extending.md#optional-capabilities) is timed through
+    one `fit` of `steps` steps (its config's `steps` replaced where it has them), its setup
+    included and without a warm-up: "timed" says which of the two was measured."""
     cls, dev, scene = _setup(model, config, device, scene, threads)
+    if not issubclass(cls, TrainsInSteps):
+        return _bench_fit(model, cls, config, steps, dev, scene)
     field = cls.create(scene, config, dev, seed=0)
     t = time.perf_counter()
     data = field.prepare_training(scene, scene.labels[scene.train_ids])
     setup_s = time.perf_counter() - t
     field.train_steps(data, max(1, steps // 10))  # warm-up: allocator, caches, compilation
-    use_matmul = hasattr(field, "forward_flops_per_ray") and matmul
+    volumetric = isinstance(field, VolumetricField)  # its networks, chunks and FLOPs are known
+    use_matmul = volumetric and matmul
     # The yardstick is timed before and after the steps (and averaged), so that a machine whose
     # speed drifts (shared cores, clocks) is compared with itself.
     before = matmul_gflops(dev) if use_matmul else 0.0
@@ -123,9 +132,10 @@ def bench_train(
         "model": model,
         "device": str(dev),
         **machine_info(dev),
-        "precision": getattr(field, "precision", "fp32"),
+        "timed": "train_steps",
+        "precision": field.precision if volumetric else "fp32",
         # whether the steps ran torch.compile'd (VolumetricConfig.compile, and it compiled here)
-        "compiled": isinstance(field.config, VolumetricConfig) and compiles(field),
+        "compiled": volumetric and compiles(field),
         "image_size": list(scene.image_size),
         "steps": steps,
         "seconds": stats.seconds,
@@ -135,7 +145,7 @@ def bench_train(
         "samples_per_ray": stats.samples_per_ray,
         "final_loss": stats.final_loss,
     }
-    if hasattr(field, "forward_flops_per_ray"):
+    if volumetric:
         flops = 3.0 * field.forward_flops_per_ray() * stats.rays_per_s  # FLOP/s of training
         out["gflops"] = flops / 1e9
         if use_matmul:
@@ -148,6 +158,34 @@ def bench_train(
             if out["precision"] == "bf16":  # the rate of the precision the network ran in
                 out["bf16_matmul_gflops"] = matmul_gflops(dev, dtype=torch.bfloat16)
                 out["bf16_flop_efficiency"] = out["gflops"] / out["bf16_matmul_gflops"]
+    out.update(_memory(dev))
+    return out
+
+
+def _bench_fit(model: str, cls: type, config: FieldConfig, steps: int, dev: torch.device, scene: Scene) -> dict:
+    """bench_train for a field without TrainsInSteps: one timed `fit`, setup included."""
+    if "steps" in {f.name for f in dataclasses.fields(config)}:
+        config = dataclasses.replace(config, steps=steps)
+    field = cls.create(scene, config, dev, seed=0)
+    _sync(dev)
+    t = time.perf_counter()
+    stats = field.fit(scene, scene.labels[scene.train_ids].astype(np.int64), progress=False)
+    _sync(dev)
+    seconds = time.perf_counter() - t
+    rays = stats.rays_per_s * stats.seconds  # what the field says it trained on
+    out = {
+        "model": model,
+        "device": str(dev),
+        **machine_info(dev),
+        "timed": "fit",  # not TrainsInSteps: setup and steps together, no warm-up
+        "image_size": list(scene.image_size),
+        "steps": stats.steps,
+        "seconds": seconds,
+        "rays_per_step": rays / max(stats.steps, 1),
+        "rays_per_s": rays / seconds if seconds > 0 else float("nan"),
+        "samples_per_ray": stats.samples_per_ray,
+        "final_loss": stats.final_loss,
+    }
     out.update(_memory(dev))
     return out
 
@@ -185,11 +223,12 @@ def bench_render(
         "model": model,
         "device": str(dev),
         **machine_info(dev),
-        "precision": getattr(field, "precision", "fp32"),
+        "precision": field.precision if isinstance(field, VolumetricRenderer) else "fp32",
         "image_size": list(scene.image_size),
         "rays": rays,
         "seconds": seconds,
         "rays_per_s": rays / seconds,
+        # a report, not a capability: the fields that know their samples per ray say so (NaN otherwise)
         "samples_per_ray": float(getattr(field, "samples_per_ray", float("nan"))),
     }
     out.update(_memory(dev))
