@@ -303,6 +303,8 @@ CASES = [
     # OpenCV's SEEDS segfaults or hangs on a request its block grid cannot hold (loop/regions.py)
     Case("superpixels-beyond-seeds", _run("--superpixels", "2000"), "more than SEEDS can make"),
     Case("image-too-small-for-seeds", _run("--model-config.image-width", "3"), "too small for SEEDS"),
+    Case("label-port-too-large", _on_run(lambda r: None, "label", "--run", "RUN", "--port", "70000"), "--port must be 0"),
+    Case("label-port-negative", _on_run(lambda r: None, "label", "--run", "RUN", "--port", "-1"), "--port must be 0"),
     Case("output-empty", lambda c: (c.base(""), None), "--output must name a run directory"),
     Case("initial-fraction-all", _run("--initial-fraction", "1"), "--rounds 2 is more than this budget allows"),
     Case("seed-negative", _run("--seed", "-1"), "--seed must be a non-negative integer"),

@@ -8,8 +8,12 @@ from .session import open_labelling, step_summary
 
 
 def label_command(cmd, console: Console) -> None:
-    lab = open_labelling(cmd.run, cmd.round)
     kind = type(cmd).__name__
+    if kind == "LabelServe":
+        from .server import check_port
+
+        check_port(cmd.port)  # before the run is opened, so that a bad flag is what the error names
+    lab = open_labelling(cmd.run, cmd.round)
     if kind == "LabelServe":
         from .server import LabelServer
 

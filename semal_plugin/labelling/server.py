@@ -20,8 +20,10 @@ stopping the server loses nothing.
 from __future__ import annotations
 
 import base64
+import errno
 import json
 import re
+import socket
 import threading
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -34,8 +36,13 @@ from ..errors import InputError
 from .session import Labelling
 
 _PAGE = {"/": ("index.html", "text/html"), "/label.js": ("label.js", "text/javascript"), "/label.css": ("label.css", "text/css")}
-_FRAME = re.compile(r"/api/frame/(\d+)(/image\.png)?")
+_FRAME = re.compile(r"/api/frame/(\d{1,9})(/image\.png)?")  # 9 digits: more than any frame count
 MAX_BODY = 64 << 20
+
+
+def check_port(port: int) -> None:
+    if not 0 <= port <= 65535:
+        raise InputError(f"--port must be 0 (any free port) or a port number up to 65535, got {port}")
 
 
 def _b64(a: np.ndarray, dtype: str) -> str:
@@ -49,15 +56,20 @@ class LabelServer(ThreadingHTTPServer):
         self.lab = lab
         self.labeller = lab.labeller  # loads the scene and checks the step before the port opens
         self._images: dict[int, bytes] = {}
+        check_port(port)
+        if ":" in host:
+            self.address_family = socket.AF_INET6
         try:
             super().__init__((host, port), _Handler)
         except OSError as e:
-            raise InputError(f"cannot serve on {host}:{port} ({e.strerror}): pass another --port (0 = any free port)") from None
+            what = "pass another --port (0 = any free port)" if e.errno == errno.EADDRINUSE else "pass another --host"
+            raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}): {what}") from None
+        lab.store.remove_stale_temporaries()
 
     @property
     def url(self) -> str:
         host, port = self.server_address[:2]
-        return f"http://{host}:{port}/"
+        return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
 
     # answers
     def state(self) -> dict:
@@ -148,13 +160,17 @@ class _Handler(BaseHTTPRequestHandler):
         path = self.path.split("?")[0]
         if path not in ("/api/label", "/api/undo"):
             return self._json({"error": f"no such action: {path}"}, HTTPStatus.NOT_FOUND)
-        n = int(self.headers.get("Content-Length") or 0)
+        length = self.headers.get("Content-Length") or "0"
+        n = int(length) if length.isdigit() and len(length) <= 12 else -1
         if not 0 < n <= MAX_BODY:
-            return self._json({"error": "a request needs a JSON body"}, HTTPStatus.BAD_REQUEST)
+            self.close_connection = True  # the body's length is unknown: the rest of the stream cannot be read
+            return self._json({"error": "a request needs a JSON body with a Content-Length of at most 64 MiB"}, HTTPStatus.BAD_REQUEST)
         try:
             body = json.loads(self.rfile.read(n))
             if not isinstance(body, dict):
                 raise ValueError("not an object")
+        except RecursionError:
+            return self._json({"error": "the request is not a label request (JSON nested too deeply)"}, HTTPStatus.BAD_REQUEST)
         except ValueError as e:
             return self._json({"error": f"the request is not a JSON object ({e})"}, HTTPStatus.BAD_REQUEST)
         self._guard(lambda: self._json(self.server.change(path, body)))

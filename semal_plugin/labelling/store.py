@@ -99,6 +99,17 @@ class LabelStore:
                 if fcntl is not None:
                     fcntl.flock(f, fcntl.LOCK_UN)
 
+    def remove_stale_temporaries(self) -> int:
+        """Delete the temporary frame files of writers killed mid-save (semal_plugin.atomic writes
+        `.frame_<t>.<random>.tmp.npy` and renames it); under the lock no writer is mid-save."""
+        if not self.dir.is_dir():
+            return 0
+        with self.lock():
+            stale = list(self.dir.glob(".frame_*.tmp.npy"))
+            for p in stale:
+                p.unlink(missing_ok=True)
+        return len(stale)
+
     def write(self, t: int, labels: np.ndarray) -> None:
         """Call with the lock held."""
         atomic_save_npy(self.frame_path(t), np.asarray(labels, np.int16))
