@@ -3,6 +3,7 @@ frame sorting, the every-k split, the raw-id remap and class-name files."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -37,12 +38,23 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
         return list(pool.map(fn, items))
 
 
+@contextlib.contextmanager
+def _opencv_silent():
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        yield
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+
+
 def read_image(path: Path, flags: int) -> np.ndarray:
     """cv2.imdecode of `path` with `flags`; InputError naming the file when missing or undecodable."""
     if not path.is_file():
         raise InputError(f"{path}: file not found.")
     data = np.fromfile(path, dtype=np.uint8)  # fromfile + imdecode also handles non-ASCII paths
-    image = cv2.imdecode(data, flags) if data.size else None
+    with _opencv_silent():  # OpenCV logs its own line for a corrupt file; the InputError below says it
+        image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise InputError(f"{path}: cannot decode the image (corrupt or not an image file).")
     return image
