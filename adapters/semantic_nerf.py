@@ -13,8 +13,13 @@ network with samples placed only in the first two occupied runs of a sensor-dept
 (`depth_guided`), an L1 depth loss, softplus density, rays from all training images with half of
 each batch drawn class-uniformly from labelled pixels, bf16 matmuls only where they are native
 (AMX; `mixed_precision="auto"`). Each departure is a named VolumetricConfig option
-(semal_plugin.field.renderer). Engineering options that do not change what is computed beyond
+(docs/departures.md#cpu-presets). Engineering options that do not change what is computed beyond
 float32 rounding: rendering chunks that stay in cache, denormal gradients flushed to zero.
+
+Two networks with the same parameters: `SemanticNeRFNet` computes the MLP as the paper describes
+it, to read; `FusedSemanticNeRFNet`, what the field runs, computes the same outputs and gradients
+(to float32 rounding; tests/adapters/test_semantic_nerf.py) in fewer, larger GEMMs. Both keep the
+reference implementation's layer names and layouts, so checkpoints hold the reference's weights.
 """
 
 from __future__ import annotations
@@ -26,26 +31,90 @@ import torch.nn.functional as F
 from torch import nn
 
 from semal_plugin.field import VolumetricConfig, VolumetricField
-from semal_plugin.field.layers import linear
+from semal_plugin.field.performance import linear
 
 
 @dataclass(frozen=True)
 class SemanticNeRFConfig(VolumetricConfig):
-    pos_freqs: int = 10  # 3 + 3*2*10 = 63 input dims
-    dir_freqs: int = 4  # 3 + 3*2*4 = 27 input dims
-    scene_scale: float = 10.0  # xyz is divided by this before encoding (reference: 10)
+    """VolumetricConfig's options and the network's; the defaults are the paper's."""
+
+    # Network: Semantic-NeRF's MLP (SemanticNeRFNet).
+    pos_freqs: int = 10
+    """frequencies of the positional encoding of xyz: 3 + 6 x pos_freqs input dims (the paper: 10, 63 dims)"""
+    dir_freqs: int = 4
+    """frequencies of the positional encoding of the view direction: 3 + 6 x dir_freqs dims (the paper: 4, 27 dims)"""
+    scene_scale: float = 10.0
+    """xyz is divided by this before encoding (the paper's reference implementation: 10)"""
     depth: int = 8
+    """linear layers of the trunk (the paper: 8)"""
     width: int = 256
-    skips: tuple[int, ...] = (4,)  # re-concatenate the encoded input after these layer indices
-    rgb_width: int = 128  # view branch: (width + dir enc) -> rgb_width -> 3
-    semantic_width: int = 128  # semantic head: width -> semantic_width -> C
-    # CPU training: the trunk's, heads' and view branch's weight gradients as one GEMM per thread
-    # over blocks of rows, summed (layers.linear; the same values to float32 rounding). On the
-    # 2-core CPU: ~4% of a `fast` fp32 step and 8-17% in bf16, but 13-17% slower at `paper`'s 256
-    # widths (README, "Where the step's time goes now"), so only `fast` turns it on.
+    """width of the trunk's layers and of the feature layer (the paper: 256)"""
+    skips: tuple[int, ...] = (4,)
+    """trunk layer indices after which the encoded input is re-concatenated (the paper: 4)"""
+    rgb_width: int = 128
+    """hidden width of the view branch: (width + direction encoding) -> rgb_width -> 3 (the paper: 128)"""
+    semantic_width: int = 128
+    """hidden width of the semantic head: width -> semantic_width -> C (the paper: 128)"""
+
+    # Performance: the trunk's, heads' and view branch's weight gradients in CPU training as one GEMM
+    # per thread over blocks of rows, summed (performance.linear; the same values to float32
+    # rounding). On the 2-core CPU: ~4% of a `fast` fp32 step and 8-17% in bf16, but 13-17% slower
+    # at `paper`'s 256 widths (docs/performance.md#where-a-training-step-goes), so only `fast`
+    # turns it on.
     split_k: bool = False
+    """CPU training: each GEMM's weight gradient as one GEMM per intra-op thread over blocks of rows, summed (the same values; the paper preset: off)"""
 
 
+def positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
+    """NeRF's positional encoding of x [M, 3]: [x, sin(2^0 x), cos(2^0 x), ..., sin(2^(L-1) x),
+    cos(2^(L-1) x)], [M, 3 + 6L]."""
+    out = [x]
+    for k in range(n_freqs):
+        out += [torch.sin(x * 2.0**k), torch.cos(x * 2.0**k)]
+    return torch.cat(out, -1)
+
+
+class SemanticNeRFNet(nn.Module):
+    """One Semantic-NeRF MLP (coarse or fine), as the paper describes it; the layer names are the
+    reference implementation's. Its forward is the reference computation, kept to read and to test
+    `FusedSemanticNeRFNet` (what the field runs) against."""
+
+    def __init__(self, cfg: SemanticNeRFConfig, num_classes: int):
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        self.in_pts = 3 + 6 * cfg.pos_freqs
+        self.in_dir = 3 + 6 * cfg.dir_freqs
+        layers = [nn.Linear(self.in_pts, w)]
+        for i in range(1, cfg.depth):
+            layers.append(nn.Linear(w + (self.in_pts if i - 1 in cfg.skips else 0), w))
+        self.pts_linears = nn.ModuleList(layers)  # the trunk
+        self.alpha_linear = nn.Linear(w, 1)  # density head
+        self.feature_linear = nn.Linear(w, w)  # feature, which the view branch reads
+        self.views_linear = nn.Linear(w + self.in_dir, cfg.rgb_width)  # view branch
+        self.rgb_linear = nn.Linear(cfg.rgb_width, 3)
+        self.semantic_linear = nn.Sequential(  # semantic head: from the trunk, view-independent
+            nn.Linear(w, cfg.semantic_width), nn.ReLU(inplace=True), nn.Linear(cfg.semantic_width, num_classes)
+        )
+
+    def forward(self, points: torch.Tensor, viewdirs: torch.Tensor):
+        """(points [R, S, 3], viewdirs [R, 3]) -> (raw density [R, S], rgb [R, S, 3], logits [R, S, C])."""
+        r, s, _ = points.shape
+        x = positional_encoding(points.reshape(-1, 3) / self.cfg.scene_scale, self.cfg.pos_freqs)
+        h = x
+        for i, layer in enumerate(self.pts_linears):
+            h = F.relu(layer(h))
+            if i in self.cfg.skips:
+                h = torch.cat([x, h], -1)
+        sigma = self.alpha_linear(h)
+        d = positional_encoding(viewdirs, self.cfg.dir_freqs).repeat_interleave(s, 0)  # each sample's ray
+        hv = F.relu(self.views_linear(torch.cat([self.feature_linear(h), d], -1)))
+        rgb = torch.sigmoid(self.rgb_linear(hv))
+        logits = self.semantic_linear(h)
+        return sigma.reshape(r, s), rgb.reshape(r, s, 3), logits.reshape(r, s, -1)
+
+
+# ----- the fused network: the same function in fewer, larger GEMMs (speed only) -----------------
 def _frequency_matrix(n_freqs: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
     """[3, 3L] with 2^k at (j, 3k + j), zeros elsewhere: x @ it is [2^k x_j], band by band."""
     freqs = 2.0 ** torch.arange(n_freqs, device=device, dtype=dtype)
@@ -86,28 +155,19 @@ def band_major_weight(weight: torch.Tensor, columns: torch.Tensor, width: int) -
     return torch.cat([weight[:, :n].index_select(1, columns), pad, weight[:, n:]], 1)
 
 
-class SemanticNeRFNet(nn.Module):
-    """One Semantic-NeRF MLP (coarse or fine). Layer names follow the reference implementation."""
+class FusedSemanticNeRFNet(SemanticNeRFNet):
+    """SemanticNeRFNet's parameters and function, computed for speed (docs/performance.md#what-made-training-faster):
+
+    - the embeddings band-major (band_major_encoding), read through reordered weight columns;
+    - the three layers that read the trunk's output (density, feature, semantic hidden) stacked
+      into one GEMM;
+    - the view branch's direction part computed once per ray and broadcast over its samples;
+    - with split_k, each GEMM's weight gradient one GEMM per intra-op thread (performance.linear).
+    """
 
     def __init__(self, cfg: SemanticNeRFConfig, num_classes: int):
-        super().__init__()
-        self.cfg = cfg
-        w = cfg.width
-        self.in_pts = 3 + 6 * cfg.pos_freqs
-        self.in_dir = 3 + 6 * cfg.dir_freqs
-        layers = [nn.Linear(self.in_pts, w)]
-        for i in range(1, cfg.depth):
-            layers.append(nn.Linear(w + (self.in_pts if i - 1 in cfg.skips else 0), w))
-        self.pts_linears = nn.ModuleList(layers)
-        self.alpha_linear = nn.Linear(w, 1)
-        self.feature_linear = nn.Linear(w, w)
-        self.views_linear = nn.Linear(w + self.in_dir, cfg.rgb_width)
-        self.rgb_linear = nn.Linear(cfg.rgb_width, 3)
-        self.semantic_linear = nn.Sequential(
-            nn.Linear(w, cfg.semantic_width), nn.ReLU(inplace=True), nn.Linear(cfg.semantic_width, num_classes)
-        )
-        # The layers reading an embedding read it band-major (band_major_encoding): the
-        # parameters stay in NeRF's layout, their columns reordered in the forward.
+        super().__init__(cfg, num_classes)
+        # Not persistent: the state_dict is SemanticNeRFNet's.
         self.register_buffer("pts_columns", torch.tensor(band_major_columns(cfg.pos_freqs)), persistent=False)
         self.register_buffer("dir_columns", torch.tensor(band_major_columns(cfg.dir_freqs)), persistent=False)
         # split_k: one block of rows per intra-op thread, as many as when the network is built (a
@@ -124,15 +184,12 @@ class SemanticNeRFNet(nn.Module):
             h = F.relu(linear(h, weight, layer.bias, self.gemm_blocks), inplace=True)
             if i in self.cfg.skips:
                 h = torch.cat([x, h], -1)
-        # The three layers reading the trunk output (density, feature, semantic hidden) run as one
-        # GEMM over their stacked weights: one large matmul instead of three, one of them 256->1.
         heads = (self.alpha_linear, self.feature_linear, self.semantic_linear[0])
         z = linear(h, torch.cat([m.weight for m in heads]), torch.cat([m.bias for m in heads]), self.gemm_blocks)
         sigma, feature, sem = z.split([1, self.cfg.width, self.cfg.semantic_width], 1)  # one backward cat
         sigma = sigma.reshape(r, s)
         logits = self.semantic_linear[2](F.relu(sem)).reshape(r, s, -1)
-        # views_linear on cat([feature, enc(dir)]): the direction part is the same for all samples of
-        # a ray, so it is computed once per ray and broadcast (same result, fewer FLOPs and copies).
+        # views_linear on cat([feature, enc(dir)]): the direction part, per ray, added to each sample's.
         wf, wd = self.views_linear.weight.split([self.cfg.width, self.in_dir], 1)
         d = band_major_encoding(viewdirs, self.cfg.dir_freqs)
         per_ray = F.linear(d, band_major_weight(wd, self.dir_columns, d.shape[1]), self.views_linear.bias)
@@ -152,7 +209,7 @@ class SemanticNeRFNet(nn.Module):
 
 
 # CPU departures shared by the small presets (see the module docstring), measured on the built-in
-# room (bench train, README "How the CPU presets depart"): samples only in the first two
+# room (bench train, docs/departures.md#cpu-presets): samples only in the first two
 # occupied runs of an undilated 128^3 sensor-depth grid, one network, softplus density without
 # noise, an L1 depth loss, rays from every training image with half of each batch drawn
 # class-uniformly from the labelled pixels (rare classes otherwise starve under fixed-step
@@ -174,10 +231,11 @@ _CPU = dict(
     mixed_precision="auto",  # bf16 matmuls where native (AMX): 4-6x the fp32 rate; same mIoU on the room
     # Rendering chunks of 2^15 samples keep a layer's activations in cache: 1.25x (2 threads) to
     # 1.5x (1 thread) the fp32 rays/s of 2^18 on the 2-core CPU, 1.4x in bf16 (`bench render
-    # --model-config.chunk-samples 262144` against the default; README, "Measured on a 2-core CPU").
+    # --model-config.chunk-samples 262144` against the default; docs/performance.md#what-made-training-faster).
     chunk_samples=1 << 15,
     # Denormal gradients to 0 (cross-entropy underflow on confident logits): 5-9% of the fp32
-    # training rate once the field has trained a few hundred steps (VolumetricConfig; README).
+    # training rate once the field has trained a few hundred steps (VolumetricConfig;
+    # docs/performance.md#what-made-training-faster).
     flush_denormal_grads=True,
 )
 
@@ -195,9 +253,9 @@ class SemanticNeRF(VolumetricField):
         ),
         # The product's default job: ~30 training frames at 160x120, well under a minute a round.
         # 6 samples a ray (8 before: the same round-0 mIoU over seeds 0-2, 0.556 against
-        # 0.554, at 3/4 of the network evaluations; README, "How the CPU presets depart").
+        # 0.554, at 3/4 of the network evaluations; docs/departures.md#cpu-presets).
         # Training chunks under torch.compile: fused element-wise kernels around the GEMMs, 1.3x
-        # the eager fp32 rate (README, "Measured on a 2-core CPU"); eager with a warning where
+        # the eager fp32 rate (docs/performance.md#what-made-training-faster); eager with a warning where
         # this machine cannot compile. `tiny` stays eager: a test's few steps would not repay it.
         "fast": SemanticNeRFConfig(
             **_CPU, steps=1500, n_coarse=6, depth=4, width=64, rgb_width=32, semantic_width=32,
@@ -207,4 +265,4 @@ class SemanticNeRF(VolumetricField):
     }
 
     def build_network(self) -> nn.Module:
-        return SemanticNeRFNet(self.config, self.num_classes)
+        return FusedSemanticNeRFNet(self.config, self.num_classes)

@@ -1,12 +1,13 @@
 """`FlatAdam`: the default optimiser of a `VolumetricField`, Adam over one flat tensor that holds
-every parameter of its networks."""
+every parameter of its networks. Part of the field core's speed work (field/performance.py lists
+it all): the update of torch's Adam to float32 rounding."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
-from .renderer import flush_denormals as _flush
+from .performance import flush_denormals as _flush
 
 
 def adam_update(flat, grad, exp_avg, exp_avg_sq, step, lr, betas=(0.9, 0.999), eps=1e-8, flush_denormals=False):
@@ -35,9 +36,9 @@ class FlatAdam:
     """Adam (Semantic-NeRF's: betas 0.9 / 0.999, eps 1e-8, torch's defaults) over one flat tensor,
     `flat`, of which each parameter becomes a view. Adam is elementwise, so this is the update of
     Adam over the separate tensors (to float32 rounding), in a few operations over one tensor where
-    the small fast-preset networks paid ~0.5 ms a step for torch's loop over 20 (README, "Measured
-    on a 2-core CPU"); a compiled training step takes it into its graph as one fused kernel
-    (trainer.whole_step_graph). Eager training leaves its gradients in each parameter's .grad, and
+    the small fast-preset networks paid ~0.5 ms a step for torch's loop over 20
+    (docs/performance.md#what-made-training-faster); a compiled training step takes it into its
+    graph as one fused kernel (compiled.whole_step_graph). Eager training leaves its gradients in each parameter's .grad, and
     `step` gathers them.
 
     The optimiser interface the trainer uses: `param_groups` (the lr schedule writes "lr"),

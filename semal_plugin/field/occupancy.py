@@ -1,5 +1,5 @@
-"""The occupancy grid of depth-guided sampling (a CPU departure of the presets, README "How the CPU
-presets depart from the paper")."""
+"""The occupancy grid of depth-guided sampling (a CPU departure of the presets,
+docs/departures.md#depth-guided-sampling)."""
 
 from __future__ import annotations
 

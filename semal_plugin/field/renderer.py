@@ -9,7 +9,8 @@ checkpoints.
 The point network contract: `forward(points [R,S,3], viewdirs [R,3]) -> (raw_sigma [R,S],
 rgb [R,S,3] in [0,1], logits [R,S,C])`; `points` are world coordinates, `viewdirs` unit vectors,
 one per ray. The renderer adds sigma noise while training and applies
-`config.density_activation` (relu: Semantic-NeRF).
+`config.density_activation` (relu: Semantic-NeRF). The precision the networks run in and the
+flushing of denormal gradients come from field/performance.py.
 """
 
 from __future__ import annotations
@@ -22,69 +23,95 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..geometry.rays import pixel_rays, ray_points
-from ..scene import Scene
+from ..scene.scene import scene_bounds, scene_points  # noqa: F401 - moved to the Scene (Scene.bounds)
 from .base import FieldConfig, FieldModel, RenderOutput
 from .occupancy import OccupancyGrid
+from .performance import FlushDenormalGrad, forward_flops_per_ray, use_bf16
+from .performance import cpu_has_amx, native_bf16  # noqa: F401 - tools/machine.py reads them from here
 from .sampling import alpha_weights, composite, render_depth, sample_pdf, stratified_in_intervals, stratified_samples
 
 
 @dataclass(frozen=True)
 class VolumetricConfig(FieldConfig):
-    """Sampling and training options; the defaults are Semantic-NeRF's (the `semantic_nerf`
-    adapter's docstring lists them). Every CPU departure is a named option, off by default."""
+    """The options of a `VolumetricField`, in four groups: sampling, optimisation, loss and
+    performance. The groups are comments, not nested configs: every option stays
+    `--model-config.NAME`, as the config.json of existing run directories stores it. The defaults
+    are Semantic-NeRF's as the paper trains it (Sec. IV-B; the `semantic_nerf` adapter's docstring
+    lists them); every CPU departure is a named option, off by default
+    (docs/departures.md#cpu-presets). Each field's docstring is its `--help` text, one line."""
 
-    # Optimisation: Adam 5e-4, lr = lr * lr_decay_rate ** (step / lr_decay_steps), 1024 rays a step.
-    steps: int = 100_000
-    rays_per_step: int = 1024
-    images_per_step: int = 1  # 1: all rays of a step from ONE random training image (paper); 0: any pixel
-    lr: float = 5e-4
-    lr_decay_rate: float = 0.1
-    lr_decay_steps: int = 250_000
-    semantic_weight: float = 0.04  # loss = MSE_c + MSE_f + 0.04 (CE_c + CE_f)
-    # Sampling: 64 stratified coarse + 128 importance fine samples, a separate fine network.
+    # Sampling: where along each ray the point networks are evaluated, and how density is read.
     n_coarse: int = 64
+    """samples a ray for the coarse network: stratified over near..far, or within the occupied runs when depth-guided (the paper: 64)"""
     n_fine: int = 128
-    sigma_noise_std: float = 1.0  # added to raw density while training
+    """importance samples a ray for a separate fine network (NeRF's hierarchical sampling); 0 = no fine network (the paper: 128)"""
+    sigma_noise_std: float = 1.0
+    """std of the Gaussian noise added to raw density while training (the paper: 1)"""
     density_activation: Literal["relu", "softplus", "exp"] = "relu"
-    # CPU departures (all off by default = faithful).
-    depth_guided: bool = False  # sample only occupied runs of a sensor-depth grid (OccupancyGrid)
-    grid_resolution: int = 128  # voxels along the longest scene extent
-    grid_dilation: int = 1  # voxels of dilation around observed surface points
-    grid_runs: int = 2  # occupied runs per ray that share the samples (2: rays grazing a silhouette)
-    depth_weight: float = 0.0  # weight of the L1 loss between rendered and sensor depth (metres)
-    labelled_ray_fraction: float = 0.0  # share of every batch drawn from labelled pixels
-    class_balanced: bool = False  # draw those labelled rays class-uniformly (rare classes)
-    # Colour-gated semantic smoothness (ours; README, "Sparse labels in the hash grid"): the weight
-    # of sum_r g_r |p(x_r) - p(x_r + e_r)|^2 / rays over the rays of unlabelled pixels, p the class
-    # distribution at a point, x_r the ray's expected surface point (rendered depth, detached),
-    # e_r ~ N(0, smoothness_radius^2 I), g_r = exp(-|rgb(x_r) - rgb(x_r + e_r)|^2 /
-    # smoothness_colour_tau) (detached): sparse labels spread along surfaces of like colour, the
+    """raw density to sigma: relu (the paper), softplus (cannot start dead without noise), exp (Instant-NGP, clamped)"""
+    depth_guided: bool = False
+    """sample only the occupied runs of an occupancy grid built from sensor depth (docs/departures.md#depth-guided-sampling; the paper: off)"""
+    grid_resolution: int = 128
+    """occupancy grid: voxels along the longest scene extent"""
+    grid_dilation: int = 1
+    """occupancy grid: voxels of dilation around the observed surface points"""
+    grid_runs: int = 2
+    """occupied runs along a ray that share its samples (2: rays grazing a silhouette)"""
+
+    # Optimisation: Adam at lr * lr_decay_rate ** (step / lr_decay_steps); the rays a step draws.
+    steps: int = 100_000
+    """optimisation steps of a fit, i.e. of each round's training (the paper: 100,000)"""
+    rays_per_step: int = 1024
+    """rays a step (the paper: 1024)"""
+    images_per_step: int = 1
+    """random training images a step's rays come from; 0 = any pixel of any training image (the paper: 1)"""
+    labelled_ray_fraction: float = 0.0
+    """share of every step's rays drawn from labelled pixels (the paper: 0, rays drawn regardless of labels)"""
+    class_balanced: bool = False
+    """draw those labelled rays uniformly over their classes, so that rare classes do not starve (the paper: off)"""
+    lr: float = 5e-4
+    """Adam's learning rate at step 0 (the paper: 5e-4)"""
+    lr_decay_rate: float = 0.1
+    """the learning rate decays by this factor every lr_decay_steps steps, continuously (the paper: 0.1)"""
+    lr_decay_steps: int = 250_000
+    """steps over which the learning rate decays by lr_decay_rate (the paper: 250,000)"""
+
+    # Loss: MSE_c + MSE_f + semantic_weight (CE_c + CE_f), plus the terms the presets add.
+    semantic_weight: float = 0.04
+    """weight of the cross-entropy on labelled rays: MSE_c + MSE_f + w (CE_c + CE_f) (the paper: 0.04)"""
+    depth_weight: float = 0.0
+    """weight of the L1 loss between rendered and sensor depth, in metres (the paper: 0, no depth loss)"""
+    # The colour-gated smoothness prior (ours; docs/departures.md#sparse-labels-in-the-hash-grid):
+    # semantic_smoothness x sum_r g_r |p(x_r) - p(x_r + e_r)|^2 / rays over the rays of unlabelled
+    # pixels, p the class distribution at a point, x_r the ray's expected surface point (rendered
+    # depth, detached), e_r ~ N(0, smoothness_radius^2 I), g_r = exp(-|rgb(x_r) - rgb(x_r + e_r)|^2
+    # / smoothness_colour_tau) (detached): sparse labels spread along surfaces of like colour, the
     # colour field being trained on every pixel; labelled rays have the cross-entropy instead.
     semantic_smoothness: float = 0.0
-    smoothness_radius: float = 0.15  # scene units (metres in the built-in room, Replica, ScanNet)
+    """weight of the colour-gated smoothness prior on unlabelled rays (ours; docs/departures.md#sparse-labels-in-the-hash-grid)"""
+    smoothness_radius: float = 0.15
+    """smoothness prior: std of the jitter around a ray's surface point, in scene units (metres in the built-in room, Replica, ScanNet)"""
     smoothness_colour_tau: float = 0.01
-    # Engineering: these bound memory or pick kernels; they do not change what is computed.
-    chunk_samples: int = 1 << 18  # point-network evaluations per rendering chunk
-    # Forward/backward each step's rays in chunks of about this many network evaluations, with
-    # gradients accumulated (the same loss and gradient). 0 = auto: 2^14 on the CPU (README,
-    # "Measured on a 2-core CPU"), the whole batch on a GPU.
+    """smoothness prior: colour tolerance tau of its gate exp(-|rgb(x) - rgb(x + e)|^2 / tau)"""
+
+    # Performance: these bound memory or pick kernels and precision; they do not change what is
+    # computed beyond float32 rounding (bf16 where chosen). The code: field/performance.py,
+    # field/compiled.py, field/flat_adam.py; the figures: docs/performance.md#what-made-training-faster.
+    chunk_samples: int = 1 << 18
+    """point-network evaluations per rendering chunk"""
     train_chunk_samples: int = 0
-    # torch.compile each training chunk (field.trainer.chunk_loss) with static shapes: the same loss
-    # and gradients to float32 rounding, in fewer, fused kernels; eager, with a warning, where
-    # compilation fails. Rendering stays eager.
+    """point-network evaluations per training chunk, gradients accumulated over a step's chunks; 0 = auto: 2^14 on the CPU, a whole step on a GPU"""
     compile: bool = False
-    # Gradients of the rendered and per-sample outputs below float32's normal range (2^-126) set
-    # to 0 while training. Softmax cross-entropy underflows into such denormals once logits are
-    # confident, and x86 kernels that touch them run many times slower (flush-to-zero is a
-    # per-thread CPU mode that torch's intra-op threads do not get); no gradient changes by more
-    # than 1.2e-38. The default optimiser (FlatAdam) flushes Adam's moments below it too: the first
-    # moment of a weight whose gradient stays 0 decays into that range.
+    """torch.compile the training step (the same loss and gradients to float32 rounding, fused kernels); eager, with a warning, where compiling fails"""
+    # Softmax cross-entropy underflows into float32 denormals once logits are confident, and x86
+    # kernels that touch them run many times slower (flush-to-zero is a per-thread CPU mode that
+    # torch's intra-op threads do not get); no gradient changes by more than 1.2e-38. The default
+    # optimiser (FlatAdam) flushes Adam's moments too: the first moment of a weight whose gradient
+    # stays 0 decays into that range.
     flush_denormal_grads: bool = False
-    # Point network under bfloat16 autocast: "auto" = only where bf16 is native and so faster than
-    # float32 (CPUs with AMX, CUDA GPUs with bf16 tensor cores: native_bf16), else float32.
-    # Compositing and losses stay float32.
+    """set float32 denormal gradients (below 2^-126) and Adam moments to 0 while training, which x86 kernels run many times slower on"""
     mixed_precision: Literal["off", "bf16", "auto"] = "off"
+    """point networks under bfloat16 autocast: auto = only where bf16 is native (AMX CPUs, CUDA bf16 tensor cores), else float32 (docs/performance.md#precision)"""
 
 
 def activate_density(raw: torch.Tensor, kind: str) -> torch.Tensor:
@@ -93,108 +120,6 @@ def activate_density(raw: torch.Tensor, kind: str) -> torch.Tensor:
     if kind == "softplus":
         return F.softplus(raw)
     return torch.exp(raw.clamp(max=15.0))  # "exp": instant-NGP style, clamped against overflow
-
-
-def cpu_has_amx() -> bool:
-    """Whether this CPU has AMX bf16 tiles (Intel Sapphire Rapids and later), as torch's runtime
-    CPU probe (cpuinfo) reports them; older torch without that probe: its private AMX check."""
-    caps = getattr(torch.cpu, "get_capabilities", None)
-    if callable(caps):
-        c = caps()
-        return bool(c.get("amx_bf16", False) and c.get("amx_tile", False))
-    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
-    return bool(amx()) if callable(amx) else False
-
-
-def native_bf16(device: torch.device) -> bool:
-    """Whether `device` runs bfloat16 matmuls natively, i.e. faster than float32: a CPU with AMX,
-    or a CUDA GPU with bf16 tensor cores (compute capability 8.0+, not the emulated path). Without
-    AMX a CPU's bf16 matmuls are converted or emulated and run below its fp32 rate (AVX-512 without
-    AMX: ~1/4 of it; README, "Measured on a 2-core CPU"), so nothing else counts as native."""
-    device = torch.device(device)
-    if device.type == "cuda":
-        try:
-            return bool(torch.cuda.is_bf16_supported(including_emulation=False))
-        except TypeError:  # older torch: no emulation switch
-            return torch.cuda.get_device_capability(device) >= (8, 0)
-    return device.type == "cpu" and cpu_has_amx()
-
-
-def choose_bf16(mode: str, native: bool) -> bool:
-    """The precision decision: "bf16" always, "off" never, "auto" exactly where bf16 is native."""
-    if mode not in ("off", "bf16", "auto"):
-        raise ValueError(f"mixed_precision must be 'off', 'bf16' or 'auto', got {mode!r}")
-    return mode == "bf16" or (mode == "auto" and native)
-
-
-def use_bf16(mode: str, device: torch.device) -> bool:
-    """Whether `mixed_precision=mode` runs the point network in bfloat16 on `device`."""
-    return choose_bf16(mode, native_bf16(device) if mode == "auto" else False)
-
-
-_FLT_MIN = float(torch.finfo(torch.float32).tiny)
-
-
-def flush_denormals(grad: torch.Tensor) -> torch.Tensor:
-    """grad with its float32 denormals (0 < |g| < 2^-126) set to 0."""
-    if grad.dtype != torch.float32:
-        return grad
-    return torch.where(grad.abs() < _FLT_MIN, torch.zeros((), dtype=grad.dtype, device=grad.device), grad)
-
-
-class FlushDenormalGrad(torch.autograd.Function):
-    """Identity whose backward flushes float32 denormal gradients to 0 (VolumetricConfig.
-    flush_denormal_grads); a Function rather than a tensor hook, so that torch.compile traces it."""
-
-    @staticmethod
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        return x.view_as(x)
-
-    @staticmethod
-    def setup_context(ctx, inputs, output) -> None:
-        pass
-
-    @staticmethod
-    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-        return flush_denormals(grad)
-
-
-def linear_flops(module: nn.Module) -> int:
-    """Forward FLOPs of one sample through every nn.Linear of a module: sum of 2*in*out."""
-    return sum(2 * m.in_features * m.out_features for m in module.modules() if isinstance(m, nn.Linear))
-
-
-def scene_points(scene: Scene, frames: np.ndarray, max_points: int = 4_000_000) -> np.ndarray | None:
-    """World points back-projected from the sensor depth of `frames` ([P,3] float32), or None.
-    A regular pixel stride keeps at most ~max_points points."""
-    if scene.depths is None:
-        return None
-    w, h = scene.image_size
-    stride = max(1, int(np.ceil(np.sqrt(len(frames) * w * h / max_points))))
-    v, u = np.meshgrid(np.arange(0, h, stride), np.arange(0, w, stride), indexing="ij")
-    out = []
-    for f in frames:
-        z = scene.depths[f][v, u].ravel()
-        ok = z > 0
-        if not ok.any():
-            continue
-        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], u.ravel()[ok], v.ravel()[ok])
-        out.append(ray_points(o, d, z[ok]))
-    return np.concatenate(out).astype(np.float32) if out else None
-
-
-def scene_bounds(scene: Scene, frames: np.ndarray, points: np.ndarray | None) -> np.ndarray:
-    """[2, 3] world box of the scene: observed points when there is depth, else every frame's view
-    frustum cut at `far` (corner rays), which is loose but always contains the visible scene."""
-    if points is not None and len(points):
-        return np.stack([points.min(0), points.max(0)]).astype(np.float32)
-    w, h = scene.image_size
-    pts = []
-    for f in frames:
-        o, d = pixel_rays(scene.intrinsics[f], scene.poses[f], np.array([0, w - 1, 0, w - 1]), np.array([0, 0, h - 1, h - 1]))
-        pts += [o, o + d * scene.near, o + d * scene.far]
-    pts = np.concatenate(pts)
-    return np.stack([pts.min(0), pts.max(0)]).astype(np.float32)
 
 
 BAND_BLOCK = 1 << 16  # rays per occupancy-grid march when rendering (render_rays)
@@ -251,16 +176,8 @@ class VolumetricRenderer(FieldModel):
         return c + (c + self.config.n_fine if self.fine is not None else 0)
 
     def forward_flops_per_ray(self) -> float:
-        """Forward MLP FLOPs of one ray through every pass (bench's FLOP rate). A network may
-        define flops_per_sample() and flops_per_ray(); otherwise every nn.Linear counts per sample."""
-
-        def per(net, n):
-            s = net.flops_per_sample() if hasattr(net, "flops_per_sample") else linear_flops(net)
-            r = net.flops_per_ray() if hasattr(net, "flops_per_ray") else 0
-            return n * s + r
-
-        c, f = self.config.n_coarse, self.config.n_fine
-        return per(self.coarse, c) + (per(self.fine, c + f) if self.fine is not None else 0)
+        """Forward MLP FLOPs of one ray through every pass (bench's FLOP rate; field/performance.py)."""
+        return forward_flops_per_ray(self)
 
     def train_draws(self, n_rays: int) -> dict[str, torch.Tensor]:
         """The random numbers a training pass over `n_rays` rays consumes, from the field's seeded

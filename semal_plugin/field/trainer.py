@@ -1,26 +1,28 @@
 """Training of a `VolumetricField`: the training frames on the device, the ray sampler over them,
-the losses and the optimisation loop with its learning-rate schedule and progress bar.
+and the optimisation loop with its learning-rate schedule and progress bar. What a step minimises
+is field/losses.py; how a step runs (eager, compiled chunks, one compiled graph) is
+`step_function`, whose compiled paths are field/compiled.py.
 
 Faithful Semantic-NeRF behaviour is what the config defaults give (one random image per step,
 MSE on colour of every pass + 0.04 x cross-entropy on labelled rays, lr decayed by
-0.1^(step/250000)); the CPU departures are named VolumetricConfig options.
+0.1^(step/250000); paper Sec. IV-B); the CPU departures are named VolumetricConfig options
+(docs/departures.md#cpu-presets).
 """
 
 from __future__ import annotations
 
 import time
-import warnings
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import nn
 
 from ..geometry.rays import pixel_rays_torch
 from ..scene import Scene
 from .base import TrainStats
-from .flat_adam import FlatAdam, adam_update
+from .compiled import FieldLoss, chunk_backward, whole_step, whole_steps
+from .compiled import compiles  # noqa: F401 - tools/bench_fields.py reads it from here
+from .losses import batch_counts
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig
 
@@ -160,87 +162,11 @@ class TrainingData:
         return [Batch(*step) for step in zip(per_step(o), per_step(d), per_step(rgb), labels, per_step(depth), bands)]
 
 
-def chunk_loss(
-    field: "VolumetricField", origins, dirs, band, draws: dict, rgb, labels, depth, counts: tuple
-) -> torch.Tensor:
-    """The loss of one chunk of a step's rays (their passes given the pre-drawn random numbers
-    `draws`), normalised by whole-batch counts (rays, labelled rays, rays with depth), so that
-    chunk losses add up to the batch loss. A pure function of its tensors: the compiled step."""
-    cfg = field.config
-    n_rays, n_lab, n_depth = counts
-    loss = torch.zeros((), device=rgb.device)
-    passes = field.passes(origins, dirs, train=True, band=band, draws=draws)
-    for net, p in zip(field.networks.values(), passes):  # the coarse pass, then the fine one
-        loss = loss + F.mse_loss(p["rgb"], rgb, reduction="sum") / (3 * n_rays)
-        if cfg.semantic_weight > 0:
-            ce = F.cross_entropy(p["logits"], labels, ignore_index=-1, reduction="sum") / n_lab
-            loss = loss + cfg.semantic_weight * ce
-        if cfg.depth_weight > 0 and depth is not None:
-            err = (p["depth"] - depth).abs() * (depth > 0)
-            loss = loss + cfg.depth_weight * err.sum() / n_depth
-        if cfg.semantic_smoothness > 0:
-            s = semantic_smoothness(field, net, origins, dirs, p["depth"], draws["smoothness_jitter"], labels < 0)
-            loss = loss + cfg.semantic_smoothness * s / n_rays
-    return loss
-
-
-def semantic_smoothness(field: "VolumetricField", net, origins, dirs, depth, jitter, unlabelled) -> torch.Tensor:
-    """sum_r g_r |p(x_r) - p(x_r + e_r)|^2 over the rays of unlabelled pixels (`unlabelled` [R]
-    bool): the colour-gated smoothness prior of VolumetricConfig.semantic_smoothness, both points in
-    one network call."""
-    x = origins + depth.detach()[:, None] * dirs
-    _, rgb, logits = field.evaluate_points(net, torch.stack([x, x + jitter], 1), dirs / dirs.norm(dim=-1, keepdim=True))
-    prob = F.softmax(logits, -1)
-    gate = torch.exp(-(rgb[:, 0] - rgb[:, 1]).detach().pow(2).sum(-1) / field.config.smoothness_colour_tau)
-    return (gate * unlabelled * (prob[:, 0] - prob[:, 1]).pow(2).sum(-1)).sum()
-
-
-_compiled: dict = {}  # (function name, device type) -> its torch.compile'd version, made on first use
-# On the CPU the compiled graph's kernels are called from C++ rather than a Python wrapper: ~0.5
-# ms of a ~9 ms fp32 fast-preset step (README, "Measured on a 2-core CPU"), no slower to compile.
-_COMPILE_OPTIONS = {"cpu": {"cpp_wrapper": True}}
-_compile_failed = False  # compiling failed once in this process: every later chunk runs eager
-
-
-def compiles(field: "VolumetricField") -> bool:
-    """Whether the field's training chunks run compiled: its config asks, and compiling has not
-    failed in this process (a failure is not retried, round after round)."""
-    return bool(field.config.compile) and not _compile_failed
-
-
-def _compiled_fn(fn, device: torch.device):
-    """fn compiled with static shapes for this kind of device (once per process)."""
-    key = (fn.__name__, device.type)
-    if key not in _compiled:
-        _compiled[key] = torch.compile(fn, dynamic=False, options=_COMPILE_OPTIONS.get(device.type))
-    return _compiled[key]
-
-
-def _compile_failed_once(e: Exception) -> None:
-    """Warn that compiling failed and train eager from now on (in this process)."""
-    global _compile_failed
-    first = (str(e).strip().splitlines() or [""])[0]
-    warnings.warn(
-        f"torch.compile failed ({type(e).__name__}: {first}); training runs eager (on the CPU it needs a "
-        "C++ compiler such as g++; --model-config.no-compile skips it)",
-        stacklevel=3,
-    )
-    _compile_failed = True
-
-
-def batch_counts(labels: torch.Tensor, depth: torch.Tensor | None) -> tuple:
-    """A batch's (rays, labelled rays, rays with depth), each at least 1: chunk_loss's normalisers."""
-    return (
-        len(labels),
-        (labels >= 0).sum().clamp(min=1),
-        (depth > 0).sum().clamp(min=1) if depth is not None else 1,
-    )
-
-
 def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
     """Forward and backward of one batch in ray chunks (field.train_chunk_samples) whose gradients
     accumulate in the parameters' .grad: the same loss and gradient as the whole batch at once, in
-    less memory. Each chunk compiled where `compiles(field)`. Returns the (detached) batch loss."""
+    less memory. Each chunk compiled where `compiles(field)` (compiled.chunk_backward). Returns the
+    (detached) batch loss; the optimiser's step is the caller's."""
     n = len(batch.rgb)
     counts = batch_counts(batch.labels, batch.depth)
     per_chunk = field.train_chunk_samples
@@ -252,83 +178,48 @@ def train_step(field: "VolumetricField", batch: Batch) -> torch.Tensor:
         depth = batch.depth[rows] if batch.depth is not None else None
         rgb = batch.rgb[rows]
         args = (batch.origins[rows], batch.dirs[rows], band, field.train_draws(len(rgb)), rgb, batch.labels[rows], depth, counts)
-        fn = _compiled_fn(chunk_loss, field.device) if compiles(field) else chunk_loss
-        try:
-            loss = fn(field, *args)
-            loss.backward()  # inside: the compiled backward is built at its first call
-        except Exception as e:  # noqa: BLE001 - no working compiler here: the same chunk, eager
-            if fn is chunk_loss:
-                raise
-            _compile_failed_once(e)
-            loss = chunk_loss(field, *args)
-            loss.backward()
-        total += loss.detach()
+        total += chunk_backward(field, args).detach()
     return total
 
 
-class _FieldLoss(nn.Module):
-    """chunk_loss as a module over the field's networks, so that torch.func.functional_call runs it
-    with the weights given as views of FlatAdam's flat tensor (whole_step_graph)."""
+def step_function(field: "VolumetricField", opt) -> Callable[[Batch], torch.Tensor]:
+    """How each optimisation step of a `train_steps` call runs: a function of the step's batch that
+    computes the loss and gradient, updates the weights, and returns the (detached) loss. Chosen
+    once per call, from the config and this process's compile state; all three paths give the same
+    loss, gradient and update to float32 rounding (tests/field/test_compiled_step.py):
 
-    def __init__(self, field: "VolumetricField", opt: FlatAdam):
-        super().__init__()
-        self.field = field
-        self.networks = nn.ModuleDict(field.networks)
-        name_of = {id(p): name for name, p in self.named_parameters()}
-        self.names = [name_of[id(p)] for p in opt.params]
-        self.shapes, self.sizes = opt.shapes, opt.sizes
+    - one graph (compiled.whole_step): forward, backward and FlatAdam's update traced as one
+      compiled graph. Runs when `compiled.whole_steps(field, opt)`: config.compile, no compile has
+      failed in this process, the optimiser is a FlatAdam, a step's rays fit one training chunk,
+      and this torch traces torch.autograd.grad (the semantic_nerf `fast` preset). If compiling
+      fails, the same graph runs eager for the rest of the call.
+    - compiled chunks (train_step, each chunk through compiled.chunk_backward), then the
+      optimiser's eager `step()`. Runs when config.compile and no compile has failed, but one of
+      the other conditions does not hold (a torch optimiser, or a batch of several chunks).
+    - eager (the same train_step and `step()`, each chunk eager): config.compile off (the `tiny`
+      and `paper` presets), or compiling failed earlier in this process.
+    """
+    if whole_steps(field, opt):
+        module = FieldLoss(field, opt)
 
-    def forward(self, *args) -> torch.Tensor:
-        return chunk_loss(self.field, *args)
+        def one_graph(batch: Batch) -> torch.Tensor:
+            return whole_step(field, module, opt, batch)
 
+        return one_graph
 
-def whole_step_graph(module: _FieldLoss, flat, adam_state: tuple, flush: bool, origins, dirs, band, draws: dict, rgb, labels, depth):
-    """One optimisation step of a whole batch in one chunk, for torch.compile as one graph: the
-    loss with the networks' weights read from FlatAdam's flat tensor, its gradient, and Adam's
-    update (flat_adam.adam_update) of `flat` and `adam_state` (FlatAdam.state()). Returns the loss."""
-    weights = {n: w.view(s) for n, w, s in zip(module.names, flat.split(module.sizes), module.shapes)}
-    args = (origins, dirs, band, draws, rgb, labels, depth, batch_counts(labels, depth))
-    loss = torch.func.functional_call(module, weights, args)
-    (grad,) = torch.autograd.grad(loss, flat)
-    adam_update(flat, grad, *adam_state, flush_denormals=flush)
-    return loss.detach()
+    def chunked(batch: Batch) -> torch.Tensor:
+        loss = train_step(field, batch)
+        opt.step()
+        return loss
 
-
-def whole_steps(field: "VolumetricField", opt) -> bool:
-    """Whether a step runs as one compiled graph (whole_step_graph) rather than a compiled forward
-    and a compiled backward per chunk and an eager optimiser step: the field compiles, its
-    optimiser is a FlatAdam, a step's rays fit one chunk, and this torch traces
-    torch.autograd.grad. One graph leaves out the autograd engine and the Python between the parts
-    (README, "Measured on a 2-core CPU"); the same loss, gradient and update to float32 rounding."""
-    per_chunk = field.train_chunk_samples
-    one_chunk = not per_chunk or field.config.rays_per_step * field.samples_per_ray <= per_chunk
-    return (
-        compiles(field)
-        and isinstance(opt, FlatAdam)
-        and one_chunk
-        and hasattr(torch._dynamo.config, "trace_autograd_ops")
-    )
-
-
-def whole_step(field: "VolumetricField", module: _FieldLoss, opt: FlatAdam, batch: Batch) -> torch.Tensor:
-    """One optimisation step of `batch` (whole_step_graph), compiled; eager where compiling fails.
-    Returns the (detached) loss."""
-    args = (batch.origins, batch.dirs, batch.band, field.train_draws(len(batch.rgb)), batch.rgb, batch.labels, batch.depth)
-    state = opt.state()
-    if compiles(field):
-        try:
-            with torch._dynamo.config.patch(trace_autograd_ops=True):
-                return _compiled_fn(whole_step_graph, field.device)(module, opt.flat, state, opt.flush_denormals, *args)
-        except Exception as e:  # noqa: BLE001 - no working compiler here: the same step, eager
-            _compile_failed_once(e)
-    return whole_step_graph(module, opt.flat, state, opt.flush_denormals, *args)
+    return chunked
 
 
 def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
     """`steps` optimisation steps of `field`; TrainStats.rays_per_s counts these steps only."""
     cfg = field.config
     opt = field.optimizer()
-    loss_module = _FieldLoss(field, opt) if whole_steps(field, opt) else None
+    step = step_function(field, opt)
     for n in field.networks.values():
         n.train()
     t_start = time.perf_counter()
@@ -341,12 +232,7 @@ def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progre
             for g in opt.param_groups:
                 g["lr"] = lr * g.get("lr_scale", 1.0)
             opt.zero_grad(set_to_none=True)
-            batch = data.sample(cfg, field._gen)
-            if loss_module is not None:
-                loss = whole_step(field, loss_module, opt, batch)
-            else:
-                loss = train_step(field, batch)
-                opt.step()
+            loss = step(data.sample(cfg, field._gen))
             field.step += 1
             if bar is not None and (i % 10 == 9 or i == steps - 1):
                 loss_value = float(loss)

@@ -20,8 +20,11 @@ contract is `semal_plugin.field.renderer`'s; `self.bounds` ([2,3] world box) is 
 flat tensor of the parameters, field/flat_adam.py; a torch optimiser's param group may carry
 "lr_scale", which the lr schedule multiplies in).
 
-The parts: rendering (field/renderer.py), training (field/trainer.py: seeded ray sampling, losses,
-schedule, progress), files (field/checkpoint.py: checkpoints and ONNX export).
+The parts: rendering (field/renderer.py), training (field/trainer.py: seeded ray sampling,
+schedule, progress; field/losses.py: what a step minimises), files (field/checkpoint.py:
+checkpoints and ONNX export). The speed work that changes nothing beyond float32 rounding
+(precision, denormals, split-K GEMMs, FlatAdam, the compiled step) is field/performance.py,
+field/flat_adam.py and field/compiled.py.
 """
 
 from __future__ import annotations
@@ -129,7 +132,7 @@ class VolumetricField(VolumetricRenderer):
     @property
     def train_chunk_samples(self) -> int:
         """Point-network evaluations per training chunk; 0 = the whole batch. Auto on the CPU: 2^14,
-        measured fastest for the paper preset (README, "Measured on a 2-core CPU")."""
+        measured fastest for the paper preset (docs/performance.md#where-a-training-step-goes)."""
         return self.config.train_chunk_samples or (1 << 14 if self._device.type == "cpu" else 0)
 
     def lr_at(self, step: int) -> float:

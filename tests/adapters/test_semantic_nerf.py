@@ -1,5 +1,5 @@
-"""The Semantic-NeRF adapter: the paper preset's exact configuration and network, its training
-path, held-out quality of the tiny preset and network-level ONNX export (adapters/semantic_nerf.py).
+"""The Semantic-NeRF adapter: the paper preset's exact configuration and network, the fused network
+held to the plain one, its training path, held-out quality of the tiny preset and network-level ONNX export (adapters/semantic_nerf.py).
 What every adapter must do (seeds, render shapes, checkpoints, labels spreading) is
 tests/adapters/test_contract.py's."""
 
@@ -11,11 +11,13 @@ import torch
 from torch import nn
 
 from semal_plugin.adapters.semantic_nerf import (
+    FusedSemanticNeRFNet,
     SemanticNeRF,
     SemanticNeRFNet,
     band_major_columns,
     band_major_encoding,
     padded_width,
+    positional_encoding,
 )
 from semal_plugin.scene.synthetic import synthetic_scene
 from semal_plugin.loop.metrics import compute_metrics
@@ -77,6 +79,16 @@ def test_paper_network_parameter_count_and_shapes():
     sigma, rgb, logits = net(torch.randn(r, s, 3), nn.functional.normalize(torch.randn(r, 3), dim=-1))
     assert sigma.shape == (r, s) and rgb.shape == (r, s, 3) and logits.shape == (r, s, C)
     assert ((rgb >= 0) & (rgb <= 1)).all()
+    # The fused network the field runs has the same parameters, names and layout: the reference's
+    # weights and every checkpoint so far load into either.
+    fused = FusedSemanticNeRFNet(PAPER, C)
+    keys = [f"pts_linears.{i}.{p}" for i in range(8) for p in ("weight", "bias")] + [
+        f"{m}.{p}" for m in ("alpha_linear", "feature_linear", "views_linear", "rgb_linear", "semantic_linear.0", "semantic_linear.2")
+        for p in ("weight", "bias")
+    ]
+    assert list(net.state_dict()) == list(fused.state_dict()) == keys
+    assert [v.shape for v in net.state_dict().values()] == [v.shape for v in fused.state_dict().values()]
+    fused.load_state_dict(net.state_dict())
 
 
 def test_paper_field_has_separate_coarse_and_fine_networks_and_the_lr_schedule(scene):
@@ -103,22 +115,20 @@ def test_band_major_encoding_is_nerfs_reordered_and_zero_padded():
     for n_freqs in (4, 10):
         enc = band_major_encoding(x, n_freqs)
         nerf = nerf_embedding(x, n_freqs)
+        assert torch.equal(positional_encoding(x, n_freqs), nerf)  # the plain network's encoding
         assert enc.shape == (11, padded_width(n_freqs)) and padded_width(n_freqs) % 8 == 0
         assert sorted(band_major_columns(n_freqs)) == list(range(nerf.shape[1]))
         assert torch.allclose(enc[:, : nerf.shape[1]], nerf[:, band_major_columns(n_freqs)], atol=1e-6, rtol=0)
         assert (enc[:, nerf.shape[1] :] == 0).all()
 
 
-@pytest.mark.parametrize("skips, split_k", [((4,), False), ((), False), ((), True)])
-def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_threads):
-    """The network reads the band-major embedding through reordered weight columns, stacks the heads
-    and computes the view direction part once per ray (split_k: its GEMMs one per thread's block of
-    rows); its outputs and every parameter's gradient must equal NeRF's layers applied to NeRF's
-    embedding."""
+@pytest.mark.parametrize("skips", [(4,), ()])
+def test_plain_network_is_nerfs_layers_on_nerfs_embedding(skips):
+    """The plain network, written as the paper describes it, against the layers applied here by
+    hand to NeRF's embedding (this file's nerf_embedding)."""
     torch.manual_seed(0)
-    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips, split_k=split_k)
+    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips)
     net = SemanticNeRFNet(cfg, 4)
-    assert net.gemm_blocks == (2 if split_k else 1)
     pts = torch.randn(6, 4, 3)
     dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
 
@@ -133,16 +143,38 @@ def test_network_equals_nerfs_layers_on_nerfs_embedding(skips, split_k, two_thre
         hv = torch.relu(net.views_linear(torch.cat([net.feature_linear(h), d], -1)))
         return net.alpha_linear(h)[:, 0], torch.sigmoid(net.rgb_linear(hv)), net.semantic_linear(h)
 
+    with torch.no_grad():
+        ours = [t.reshape(-1, *t.shape[2:]) for t in net(pts, dirs)]
+        for a, b in zip(ours, nerf(pts, dirs)):
+            assert torch.allclose(a, b, atol=1e-6, rtol=1e-6)
+
+
+@pytest.mark.parametrize("skips, split_k", [((4,), False), ((), False), ((), True)])
+def test_fused_network_equals_the_plain_one(skips, split_k, two_threads):
+    """The fused network (what the field runs) reads the band-major embedding through reordered
+    weight columns, stacks the heads and computes the view direction part once per ray (split_k:
+    its GEMMs one per thread's block of rows); with the same parameters, its outputs and every
+    parameter's gradient must equal the plain network's, NeRF's layers on NeRF's embedding."""
+    torch.manual_seed(0)
+    cfg = replace(PAPER, width=32, rgb_width=16, semantic_width=16, skips=skips, split_k=split_k)
+    net = FusedSemanticNeRFNet(cfg, 4)
+    assert net.gemm_blocks == (2 if split_k else 1)
+    plain = SemanticNeRFNet(cfg, 4)
+    plain.load_state_dict(net.state_dict())
+    pts = torch.randn(6, 4, 3)
+    dirs = nn.functional.normalize(torch.randn(6, 3), dim=-1)
+
     ours = [t.reshape(-1, *t.shape[2:]) for t in net(pts, dirs)]
-    ref = nerf(pts, dirs)
+    ref = [t.reshape(-1, *t.shape[2:]) for t in plain(pts, dirs)]
     weights = [torch.randn_like(t) for t in ref]
     grads = []
-    for outs in (ours, ref):
-        net.zero_grad()
-        sum((w * t).sum() for w, t in zip(weights, outs)).backward(retain_graph=True)
-        grads.append({n: torch.zeros_like(p) if p.grad is None else p.grad.clone() for n, p in net.named_parameters()})
+    for module, outs in ((net, ours), (plain, ref)):
+        module.zero_grad()
+        sum((w * t).sum() for w, t in zip(weights, outs)).backward()
+        grads.append({n: torch.zeros_like(p) if p.grad is None else p.grad.clone() for n, p in module.named_parameters()})
     for a, b, atol in zip(ours, ref, (1e-5, 1e-6, 1e-5)):
         assert torch.allclose(a, b, atol=atol)
+    assert list(grads[0]) == list(grads[1])
     for name in grads[1]:
         assert torch.allclose(grads[0][name], grads[1][name], atol=1e-5, rtol=1e-4), name
 

@@ -1,7 +1,7 @@
-"""VolumetricConfig.compile: each training chunk (trainer.chunk_loss) under torch.compile computes
-the eager step's loss and gradients, to float32 rounding, from the same pre-drawn random numbers;
-so does a whole step compiled as one graph (trainer.whole_step_graph), and its FlatAdam update; where
-compilation fails, training warns once and goes on eager."""
+"""VolumetricConfig.compile (field/compiled.py): each training chunk (losses.chunk_loss) under
+torch.compile computes the eager step's loss and gradients, to float32 rounding, from the same
+pre-drawn random numbers; so does a whole step compiled as one graph (compiled.whole_step_graph),
+and its FlatAdam update; where compilation fails, training warns once and goes on eager."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import torch
 
 from semal_plugin.adapters.hash_grid import HashGridField
 from semal_plugin.adapters.semantic_nerf import SemanticNeRF
-from semal_plugin.field import trainer
+from semal_plugin.field import compiled, trainer
 from semal_plugin.scene import load_scene
 
 CPU = torch.device("cpu")
@@ -51,7 +51,7 @@ def test_compiled_chunk_gives_the_eager_loss_and_gradients(tiny_scene_dir, case)
     base = dataclasses.replace(cls.preset("tiny"), mixed_precision="off", **changes)
     _, eager_loss, eager_grads = _one_step(cls, dataclasses.replace(base, compile=False), scene)
     field, loss, grads = _one_step(cls, dataclasses.replace(base, compile=True), scene)
-    assert trainer.compiles(field)
+    assert compiled.compiles(field)
     assert torch.allclose(loss, eager_loss, rtol=1e-5)
     for a, b in zip(grads, eager_grads):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-6 * b.abs().max().item())
@@ -61,14 +61,14 @@ def test_a_failing_compile_warns_and_trains_eager(tiny_scene_dir, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here\nsecond line of the compiler's output")
 
-    monkeypatch.setattr(trainer, "_compiled", {("chunk_loss", "cpu"): broken})
-    monkeypatch.setattr(trainer, "_compile_failed", False)  # restored after the test
+    monkeypatch.setattr(compiled, "_functions", {("chunk_loss", "cpu"): broken})
+    monkeypatch.setattr(compiled, "_failed", False)  # restored after the test
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
     _, eager_loss, eager_grads = _one_step(SemanticNeRF, cfg, scene)
     with pytest.warns(UserWarning, match=r"^torch.compile failed \(RuntimeError: no C\+\+ compiler here\); training runs eager \("):
         field, loss, grads = _one_step(SemanticNeRF, dataclasses.replace(cfg, compile=True), scene)
-    assert not trainer.compiles(field)
+    assert not compiled.compiles(field)
     assert torch.equal(loss, eager_loss)
     assert all(torch.equal(a, b) for a, b in zip(grads, eager_grads))
     # Not retried: the next field of this process trains eager without a second warning.
@@ -96,8 +96,11 @@ def test_a_whole_compiled_step_gives_the_eager_loss_gradient_and_update(tiny_sce
     _, eager_loss, eager_grad, eager_params = _one_whole_step(base, scene)
     field, loss, grad, params = _one_whole_step(dataclasses.replace(base, compile=True, split_k=split_k), scene)
     assert field.networks["coarse"].gemm_blocks == (2 if split_k else 1)  # split_k: blocked GEMMs, compiled
-    assert trainer.whole_steps(field, field.optimizer())
-    assert not trainer.whole_steps(field, torch.optim.Adam(field.optimizer().params))  # not a FlatAdam
+    assert compiled.whole_steps(field, field.optimizer())
+    assert not compiled.whole_steps(field, torch.optim.Adam(field.optimizer().params))  # not a FlatAdam
+    # trainer.step_function, the one choice of a step's path, follows it.
+    assert trainer.step_function(field, field.optimizer()).__name__ == "one_graph"
+    assert trainer.step_function(field, torch.optim.Adam(field.optimizer().params)).__name__ == "chunked"
     assert loss == pytest.approx(eager_loss, rel=1e-5)
     assert torch.allclose(grad, eager_grad, rtol=1e-3, atol=1e-6 * eager_grad.abs().max().item())
     # Adam's first step moves a weight by about +-lr whatever its gradient's size, and a gradient of
@@ -113,13 +116,13 @@ def test_a_failing_whole_step_compile_warns_and_trains_eager(tiny_scene_dir, mon
     def broken(*args, **kwargs):
         raise RuntimeError("no C++ compiler here")
 
-    monkeypatch.setattr(trainer, "_compiled", {("whole_step_graph", "cpu"): broken})
-    monkeypatch.setattr(trainer, "_compile_failed", False)
+    monkeypatch.setattr(compiled, "_functions", {("whole_step_graph", "cpu"): broken})
+    monkeypatch.setattr(compiled, "_failed", False)
     scene = load_scene("replica", tiny_scene_dir)
     cfg = dataclasses.replace(SemanticNeRF.preset("tiny"), mixed_precision="off")
     _, eager_loss, eager_grad, _ = _one_whole_step(cfg, scene)
     with pytest.warns(UserWarning, match=r"^torch.compile failed \(RuntimeError: no C\+\+ compiler here\); training runs eager"):
         field, loss, grad, _ = _one_whole_step(dataclasses.replace(cfg, compile=True), scene)
-    assert not trainer.compiles(field)
+    assert not compiled.compiles(field)
     assert loss == pytest.approx(eager_loss, rel=1e-6)
     assert torch.allclose(grad, eager_grad, rtol=1e-5, atol=1e-7 * eager_grad.abs().max().item())

@@ -10,7 +10,7 @@ import torch
 
 from semal_plugin.adapters.hash_grid import HashGridField
 from semal_plugin.adapters.semantic_nerf import SemanticNeRF
-from semal_plugin.field.renderer import flush_denormals
+from semal_plugin.field.performance import flush_denormals
 from semal_plugin.field.trainer import train_step
 from semal_plugin.scene import load_scene
 

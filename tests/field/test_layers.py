@@ -1,4 +1,4 @@
-"""layers.linear: F.linear's output and gradients, computed in CPU training as one GEMM per block
+"""performance.linear (split_k): F.linear's output and gradients, computed in CPU training as one GEMM per block
 of rows (split-K weight gradient), and plain F.linear wherever that does not apply."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from semal_plugin.field.layers import linear
+from semal_plugin.field.performance import linear
 
 
 def _case(m: int, seed: int = 0):

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from semal_plugin.adapters.semantic_nerf import SemanticNeRF
-from semal_plugin.field.renderer import choose_bf16, cpu_has_amx, native_bf16, use_bf16
+from semal_plugin.field.performance import choose_bf16, cpu_has_amx, native_bf16, use_bf16
 from semal_plugin.scene import load_scene
 
 CPU = torch.device("cpu")

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from semal_plugin.adapters.hash_grid import HashGridField
-from semal_plugin.field import trainer
+from semal_plugin.field import losses
 from semal_plugin.scene import load_scene
 
 CPU = torch.device("cpu")
@@ -43,7 +43,7 @@ def test_known_answer_on_known_functions_of_the_point(scene):
     depth = torch.tensor([1.0, 0.5])
     jitter = torch.tensor([[0.3, 0.4, 0.0], [-1.0, 0.0, 7.0]])
     both = torch.tensor([True, True])
-    got = trainer.semantic_smoothness(field, KnownNet(), origins, dirs, depth, jitter, both)
+    got = losses.semantic_smoothness(field, KnownNet(), origins, dirs, depth, jitter, both)
     per_ray = []
     for o, d, t, e in zip(origins, dirs, depth, jitter):
         a, b = o + t * d, o + t * d + e
@@ -51,13 +51,13 @@ def test_known_answer_on_known_functions_of_the_point(scene):
         per_ray.append(math.exp(-float(a[1] - b[1]) ** 2 / tau) * float(((pa - pb) ** 2).sum()))
     assert got.item() == pytest.approx(sum(per_ray), rel=1e-6) and min(per_ray) > 0
     # Labelled rays have the cross-entropy instead: only the unlabelled ones count.
-    first = trainer.semantic_smoothness(field, KnownNet(), origins, dirs, depth, jitter, torch.tensor([True, False]))
+    first = losses.semantic_smoothness(field, KnownNet(), origins, dirs, depth, jitter, torch.tensor([True, False]))
     assert first.item() == pytest.approx(per_ray[0], rel=1e-6)
     # Points of the same class distribution cost nothing; the colour gate closes across colour edges.
     along_z = torch.tensor([[0.0, 0.0, 5.0], [0.0, 0.0, -3.0]])
-    assert trainer.semantic_smoothness(field, KnownNet(), origins, dirs, depth, along_z, both).item() == 0.0
+    assert losses.semantic_smoothness(field, KnownNet(), origins, dirs, depth, along_z, both).item() == 0.0
     across_colour = torch.tensor([[0.3, 30.0, 0.0], [-1.0, 30.0, 0.0]])
-    assert trainer.semantic_smoothness(field, KnownNet(), origins, dirs, depth, across_colour, both).item() < 1e-30
+    assert losses.semantic_smoothness(field, KnownNet(), origins, dirs, depth, across_colour, both).item() < 1e-30
 
 
 def test_prior_adds_to_the_loss_and_reaches_the_semantic_head(scene):
@@ -69,13 +69,13 @@ def test_prior_adds_to_the_loss_and_reaches_the_semantic_head(scene):
     draws = field.train_draws(len(batch.rgb))
     assert draws["smoothness_jitter"].shape == (len(batch.rgb), 3)
     args = (batch.origins, batch.dirs, batch.band, draws, batch.rgb, batch.labels, batch.depth, (len(batch.rgb), 1, 1))
-    with_prior = trainer.chunk_loss(field, *args)
+    with_prior = losses.chunk_loss(field, *args)
     off = dataclasses.replace(field.config, semantic_smoothness=0.0)
     field.config, on = off, field.config
-    without = trainer.chunk_loss(field, *args)
+    without = losses.chunk_loss(field, *args)
     field.config = on
     prior = sum(
-        trainer.semantic_smoothness(field, net, batch.origins, batch.dirs, p["depth"], draws["smoothness_jitter"], batch.labels < 0)
+        losses.semantic_smoothness(field, net, batch.origins, batch.dirs, p["depth"], draws["smoothness_jitter"], batch.labels < 0)
         for net, p in zip(field.networks.values(), field.passes(batch.origins, batch.dirs, True, batch.band, draws))
     )
     assert prior.item() > 0
