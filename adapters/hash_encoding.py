@@ -11,7 +11,7 @@ Speed (the hot path has no Python loop over levels): the dense levels form a pre
 grow), so indices are computed for two level groups with broadcasting, offset into the single
 table, and fetched with ONE gather. Index math is int32: dense indices are far below 2^31, and the
 hash only needs the low log2(T) bits of each product, which int32 wrap-around keeps (the primes are
-used as their two's-complement int32 values; tests/test_hash_grid.py checks the result against an
+used as their two's-complement int32 values; tests/adapters/test_hash_grid.py checks the result against an
 exact uint64 reference). Per-point work is laid out [level, corner, point] with the points
 innermost, and the table is stored feature-major ([F, rows]), so every elementwise kernel runs
 over long contiguous rows: with the points outermost, the innermost dimensions are the 2 vertices

@@ -11,9 +11,9 @@ barely spread. `semantic_input="smooth"` (default) feeds the semantic MLP only t
 `semantic_levels` coarse levels (dense, collision-free), optionally with a low-frequency
 positional encoding (`semantic_freqs`); `"plain"` feeds it the full encoding. Measured on the
 built-in room at 160x120 (fast preset, seed 0, held-out mIoU): 5% of SEEDS superpixels labelled,
-plain 0.367, smooth 0.470; all labels, plain 0.832, smooth 0.840 (README, "How the CPU presets
-depart"). The fast preset adds the colour-gated smoothness prior of VolumetricConfig, label
-propagation through colour: 0.531 at 5%, 0.844 with all labels (README, "Sparse labels").
+plain 0.367, smooth 0.470; all labels, plain 0.832, smooth 0.840 (docs/departures.md#cpu-presets).
+The fast preset adds the colour-gated smoothness prior of VolumetricConfig, label propagation
+through colour: 0.531 at 5%, 0.844 with all labels (docs/departures.md#sparse-labels-in-the-hash-grid).
 
 Rendering, sampling, training, checkpoints and presets come from `VolumetricField`. Empty-space
 skipping is the base's depth-guided sampling: the CPU presets place 6 samples per ray in the
@@ -37,30 +37,53 @@ from semal_plugin.field import VolumetricConfig, VolumetricField
 
 @dataclass(frozen=True)
 class HashGridConfig(VolumetricConfig):
-    # Encoding (Instant-NGP: 16 levels, 2 features, 2^19 rows per level, resolutions 16..2048).
+    """VolumetricConfig's options and the network's; the network's defaults are Instant-NGP's."""
+
+    # Encoding: the multiresolution hash encoding (adapters/hash_encoding.py).
     num_levels: int = 16
+    """levels of the hash encoding (Instant-NGP: 16)"""
     features_per_level: int = 2
+    """features a level contributes (Instant-NGP: 2)"""
     log2_table_size: int = 19
+    """log2 of the rows of a hashed level's table (Instant-NGP: 19)"""
     base_resolution: int = 16
+    """grid resolution of the coarsest level (Instant-NGP: 16)"""
     max_resolution: int = 2048
-    box_margin: float = 0.05  # the scene box grows by this share of its size on every side
-    # MLPs (Instant-NGP: 64 wide, 15 geometry features, SH degree 4 = 16 direction coefficients).
+    """grid resolution of the finest level (Instant-NGP: 2048)"""
+    box_margin: float = 0.05
+    """the scene box that the encoding covers grows by this share of its size on every side"""
+
+    # MLPs (Instant-NGP's layout).
     width: int = 64
+    """width of every MLP's hidden layers (Instant-NGP: 64)"""
     geo_features: int = 15
-    colour_layers: int = 2  # hidden layers of the colour MLP
-    sh_degree: int = 4  # 0 = colour without view dependence
-    # Semantic path: "smooth" = coarse levels (+ optional low-frequency encoding), "plain" = all levels.
+    """features the density MLP hands the colour MLP besides density (Instant-NGP: 15)"""
+    colour_layers: int = 2
+    """hidden layers of the colour MLP (Instant-NGP: 2)"""
+    sh_degree: int = 4
+    """spherical-harmonics degree of the view direction (degree^2 coefficients); 0 = colour without view dependence (Instant-NGP: 4)"""
+
+    # Semantic path (the module docstring: why "smooth").
     semantic_input: Literal["smooth", "plain"] = "smooth"
-    semantic_levels: int = 4  # coarse levels the smooth path reads
-    semantic_freqs: int = 0  # positional-encoding frequencies added to the smooth path (0 = none)
-    semantic_layers: int = 2  # hidden layers of the semantic MLP
-    # Without sensor depth there is no grid to guide the samples: depth_guided configs fall back to
-    # NeRF's hierarchical sampling with these many coarse and fine samples (and a fine network).
+    """what the semantic MLP reads: "smooth" = the coarse levels (and a low-frequency encoding), "plain" = every level"""
+    semantic_levels: int = 4
+    """coarse levels that the smooth semantic path reads"""
+    semantic_freqs: int = 0
+    """positional-encoding frequencies added to the smooth semantic path (0 = none)"""
+    semantic_layers: int = 2
+    """hidden layers of the semantic MLP"""
+
+    # Sampling without sensor depth: depth-guided configs fall back to NeRF's hierarchical sampling.
     fallback_coarse: int = 32
+    """coarse samples a ray where a depth-guided config meets a scene without sensor depth"""
     fallback_fine: int = 32
-    # Optimisation (Instant-NGP: Adam betas 0.9/0.99, eps 1e-15; the table may get its own lr).
+    """fine samples a ray (and a fine network) where a depth-guided config meets a scene without sensor depth"""
+
+    # Optimisation: Adam with Instant-NGP's betas 0.9 / 0.99 and eps 1e-15 (make_optimizer).
     table_lr_scale: float = 1.0
+    """learning rate of the hash tables as a multiple of lr"""
     density_activation: Literal["relu", "softplus", "exp"] = "exp"
+    """raw density to sigma: exp (Instant-NGP, clamped; this model's default), relu, softplus"""
 
 
 def spherical_harmonics(d: torch.Tensor, degree: int) -> torch.Tensor:
@@ -169,7 +192,7 @@ def _positional_encoding(x: torch.Tensor, n_freqs: int) -> torch.Tensor:
     return torch.cat([x, torch.sin(xf).flatten(1), torch.cos(xf).flatten(1)], -1)  # flatten: ONNX-traceable
 
 
-# CPU departures shared by the small presets (named VolumetricConfig options, semal_plugin.field.renderer).
+# CPU departures shared by the small presets (named VolumetricConfig options; docs/departures.md#cpu-presets).
 _CPU = dict(
     n_fine=0,
     sigma_noise_std=0.0,
@@ -178,7 +201,7 @@ _CPU = dict(
     images_per_step=0,
     labelled_ray_fraction=0.25,
     chunk_samples=1 << 15,  # rendering chunks that stay in cache: ~1.5x faster on the CPU than 2^18
-    flush_denormal_grads=True,  # float32 denormal gradients to 0 (VolumetricConfig; README)
+    flush_denormal_grads=True,  # float32 denormal gradients to 0 (docs/performance.md#what-made-training-faster)
 )
 
 
@@ -195,7 +218,7 @@ class HashGridField(VolumetricField):
             steps=1500, rays_per_step=2048, n_coarse=6, num_levels=12, log2_table_size=16, max_resolution=1024,
             width=64, colour_layers=2, sh_degree=4, lr=1e-2, lr_decay_steps=1500, semantic_weight=0.5,
             image_width=160, **_CPU,
-            # The colour-gated smoothness prior (README, "Sparse labels in the hash grid"): at 5% of
+            # The colour-gated smoothness prior (docs/departures.md#sparse-labels-in-the-hash-grid): at 5% of
             # superpixels 0.563 held-out mIoU over 3 seeds against 0.498 without, all labels unchanged.
             semantic_smoothness=0.25,
         ),
