@@ -3,7 +3,8 @@ installed with pip into a folder of their own, found through their entry points 
 `semal-plugin` console script (the venv itself stays untouched).
 
 - semal_tiny_field: a trainable adapter (`tiny_field`, preset `mini` only) subclassing
-  semal_plugin.VolumetricField with its own config dataclass;
+  semal_plugin.VolumetricField with its own config dataclass, and a plain FieldModel (`voxel_grid`,
+  the template of docs/extending.md, neither TrainsInSteps nor ExportsOnnx);
 - semal_tiny_strategy: a strategy (`entropy_round_robin`) on semal_plugin.PoolStats;
 - semal_broken_plugin: an adapter (`broken_field`) whose module raises ImportError.
 """
@@ -80,12 +81,12 @@ def installed(site) -> dict:
 
 
 def test_plugins_are_found_through_their_entry_points_only_where_installed(installed):
-    assert {"tiny_field", "broken_field", "semantic_nerf", "hash_grid", "onnx"} <= set(installed["adapters"])
+    assert {"tiny_field", "voxel_grid", "broken_field", "semantic_nerf", "hash_grid", "onnx"} <= set(installed["adapters"])
     assert {"entropy_round_robin", "maxmin"} <= set(installed["strategies"])
     assert installed["presets"] == ["mini"]  # its own preset names, not the built-ins' tiny/fast/paper
     assert installed["mini"]["hidden"] == 32 and installed["mini"]["steps"] == 80
     # This interpreter (the venv without the folder on its path) sees none of them.
-    assert not {"tiny_field", "broken_field"} & set(available(ADAPTER_GROUP))
+    assert not {"tiny_field", "voxel_grid", "broken_field"} & set(available(ADAPTER_GROUP))
     assert "entropy_round_robin" not in available(STRATEGY_GROUP)
 
 
@@ -142,23 +143,49 @@ def test_the_built_in_adapters_work_beside_a_broken_plugin(site, tiny_scene_dir,
     assert [r["round"] for r in json.loads((out / "metrics.json").read_text())["rounds"]] == [0]
 
 
+def check_lines(res: subprocess.CompletedProcess) -> dict[str, str]:
+    """check name -> PASS/FAIL from the one line per check of check-adapter / check-strategy."""
+    return dict((m[1], m[0]) for m in re.findall(r"^(PASS|FAIL) (\w+): ", res.stdout, re.M))
+
+
 def test_the_contract_suites_accept_the_installed_plugins(site):
-    """The adapter and strategy contract suites, run on the third-party plugins."""
-    res = subprocess.run(
-        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-rA", "-k", "tiny_field or entropy_round_robin",
-         str(TESTS / "adapters" / "test_contract.py"), str(TESTS / "strategies" / "test_strategies.py")],
-        capture_output=True, text=True, env=env_with(site), cwd=TESTS.parent, timeout=300,
-    )
+    """`semal-plugin check-adapter` / `check-strategy` (the shipped suites) on the third-party plugins."""
+    res = cli(site, "check-adapter", "tiny_field")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
-    passed = set(re.findall(r"^PASSED \S+::(\w+\[[^\]]+\])", res.stdout, re.M))
-    assert passed == {
-        "test_every_adapter_loads_under_its_name[tiny_field]",
-        "test_presets_are_instances_of_the_adapters_config_class[tiny_field]",
-        "test_seed_decides_the_weights_and_fit_continues[tiny_field]",
-        "test_render_shapes_and_finite_values[tiny_field]",
-        "test_save_then_load_renders_bit_for_bit[tiny_field]",
-        "test_labels_on_the_left_half_spread_to_the_right_half[tiny_field]",
-        "test_render_only_adapter_loads_an_exported_field[onnx-from-tiny_field]",
-        "test_contract_exact_distinct_unlabelled_deterministic[entropy_round_robin]",
-        "test_contract_empty_labelled_set[entropy_round_robin]",
-    }, res.stdout[-3000:]
+    assert check_lines(res) == {name: "PASS" for name in (
+        "loads_under_its_name", "config_is_a_frozen_dataclass", "presets_are_config_instances",
+        "seed_decides_the_weights_and_fit_continues", "render_shapes_and_finite_values", "save_then_load_renders_bit_for_bit",
+        "labels_spread_to_unlabelled_pixels", "onnx_export_renders_in_onnx",
+    )}, res.stdout
+    assert res.stdout.strip().splitlines()[-1] == "tiny_field: 8 of 8 checks passed"
+    res = cli(site, "check-strategy", "entropy_round_robin")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
+    lines = check_lines(res)
+    assert len(lines) == 10 and set(lines.values()) == {"PASS"} and "a_missing_need_is_a_value_error" in lines, res.stdout
+
+
+def test_the_broken_plugin_fails_the_loading_check_by_name(site):
+    res = cli(site, "check-adapter", "broken_field")
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert check_lines(res) == {"loads_under_its_name": "FAIL"}, res.stdout
+    line = next(x for x in res.stdout.splitlines() if x.startswith("FAIL"))
+    assert "broken_field" in line and "ImportError" in line and "Traceback" not in res.stdout + res.stderr
+
+
+def test_bench_train_times_fit_for_a_field_that_does_not_train_in_steps(site, tiny_scene_dir):
+    """voxel_grid is a plain FieldModel (no prepare_training/train_steps): bench train times its fit."""
+    args = ["bench", "train", "--model", "voxel_grid", "--preset", "tiny", "--steps", 4, "--device", "cpu",
+            "--data", "replica", "--data-path", tiny_scene_dir]
+    res = cli(site, *args, "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["timed"] == "fit" and out["steps"] == 4 and out["rays_per_s"] > 0 and out["samples_per_ray"] == 16
+    assert "gflops" not in out  # no FLOP count for a network the bench does not know
+    res = cli(site, *args)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+    assert "voxel_grid does not train in steps (TrainsInSteps): timed one fit of 4 steps" in res.stdout
+    # A VolumetricField is TrainsInSteps: its steps are timed alone.
+    res = cli(site, "bench", "train", "--model", "tiny_field", "--preset", "mini", "--steps", 3, "--device", "cpu",
+              "--data", "replica", "--data-path", tiny_scene_dir, "--json")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["timed"] == "train_steps"
