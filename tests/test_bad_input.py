@@ -367,6 +367,11 @@ CASES = [
     Case("bench-train-scene-frames-2", lambda c: (["bench", "train", "--scene-frames", "2"], None), "--scene-frames must be at least 5"),
     Case("bench-train-data-without-path", lambda c: (["bench", "train", "--data", "replica"], None), "--data replica needs a path"),
     Case("bench-render-scene-missing", lambda c: (["bench", "render", "--data", "replica", "--data-path", c.tmp / "nope"], None), "nope: directory not found"),
+    # the contract suites: a name that is not installed is bad input, not a failed check
+    Case("check-adapter-unknown", lambda c: (["check-adapter", "no_such_model"], None), "unknown model 'no_such_model': available are"),
+    Case("check-adapter-unknown-preset", lambda c: (["check-adapter", "hash_grid", "--preset", "nope"], None), "unknown preset 'nope' for model 'hash_grid'"),
+    Case("check-adapter-device-missing", lambda c: (["check-adapter", "hash_grid", "--device", "cuda:7"], None), "device 'cuda:7' is not available"),
+    Case("check-strategy-unknown", lambda c: (["check-strategy", "maxmn"], None), "unknown strategy 'maxmn': available are"),
     Case("compare-no-strategies", _compare("--strategies"), "--strategies needs at least one value"),
     Case("compare-seed-twice", _compare("--strategies", "random", "--seeds", "0", "0"), "--seeds lists a value twice"),
     Case("compare-workers-0", _compare("--strategies", "random", "--workers", "0"), "--workers must be at least 1"),
