@@ -1,6 +1,6 @@
 """Entry-point plugins: adapters (group `semal_plugin.adapters`) and strategies
-(`semal_plugin.strategies`). Built-ins register the same way as third parties (README, "Writing an
-adapter"), so one lookup serves both groups.
+(`semal_plugin.strategies`). Built-ins register the same way as third parties
+(docs/extending.md#installing-a-plugin), so one lookup serves both groups.
 """
 
 from __future__ import annotations

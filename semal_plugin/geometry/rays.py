@@ -6,6 +6,8 @@ at (u + 0.5, v + 0.5). Resizing then scales K and nothing else.
 Directions are *not* normalised: they have unit z in the camera frame, so a ray parameter t is
 z-depth and `o + t d` with the rendered depth t = D(r) is the back-projected point (paper Sec. III-B,
 Semantic-NeRF's `get_rays`). View directions for the colour head are normalised by the adapters.
+`pixel_rays` and `frame_rays` are part of the extension API (`semal_plugin.pixel_rays`;
+docs/extending.md#the-fieldmodel-contract).
 """
 
 from __future__ import annotations
