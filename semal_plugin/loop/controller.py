@@ -5,7 +5,8 @@ initial pool, after each selection) and goes on with --resume once a person has 
 step's regions (`semal-plugin label`; docs/labelling.md#the-labelling-page).
 
 A run is a pure function of its resolved RunConfig: config in, run directory out (layout in
-semal_plugin.loop.rundir), so a sweep can hand runs to any executor.
+semal_plugin.loop.rundir), so a sweep can hand runs to any executor. `run` takes the steps of a
+`Loop` (open, write, replay, then per round waits / round / select), which a subclass can extend.
 """
 
 from __future__ import annotations
@@ -129,8 +130,8 @@ class Loop:
     - `open`: the config (the stored one with RESUMABLE changes when resuming), the model, strategy,
       scene, regions and oracle, and every check; nothing is written before it returns.
     - `write`: the run directory with its config, regions and metrics, and the random initial pool.
-    - `replay`: the pool as the finished rounds left it (each one's selection, made again where a
-      finished round arrived without one: compare shares round 0 between runs).
+    - `replay`: the pool as the finished rounds left it, each one's selection added (and made from
+      its checkpoint where it has none: round 0 shared by compare, or a last round given more rounds).
     - `waits(k)`: with a person as the oracle, whether round k must stop for labels.
     - `round(k)`: round k's field trained on the pool, saved and evaluated; then `select`, where it
       picks the regions of round k+1; pool and metrics written.
