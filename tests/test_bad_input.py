@@ -175,7 +175,7 @@ def _on_person(prepare, *extra):
     def make(ctx: Ctx):
         run = _person_run(ctx)
         prepare(run)
-        return [{"RUN": run, "RUN/f": run / "f", "PNGS": ctx.tmp / "pngs"}.get(a, a) for a in extra], run
+        return [{"RUN": run, "RUN/f": run / "f", "RUN/mine": run / "mine", "PNGS": ctx.tmp / "pngs"}.get(a, a) for a in extra], run
 
     return make
 
@@ -206,6 +206,33 @@ def _label_pngs(change):
 
 def _png_of_first(image):
     return lambda folder, lab: cv2.imwrite(str(folder / f"{lab.frame_names[lab.labeller.frames[0]]}.png"), image(lab.regions.maps.shape[1:]))
+
+
+def _users_folder(run: Path):
+    """A folder of the user's own files where `label export --output` points."""
+    (run / "mine" / "images").mkdir(parents=True)
+    (run / "mine" / "images" / "rgb_0.png").write_bytes(b"the user's own image")
+    (run / "mine" / "manifest.json").write_text('{"mine": true}')
+
+
+def _jpeg_named_png(folder, lab):
+    name = lab.frame_names[lab.labeller.frames[0]]
+    cv2.imwrite(str(folder / f"{name}.jpg"), np.ones(lab.regions.maps.shape[1:], np.uint8))
+    (folder / f"{name}.jpg").replace(folder / f"{name}.png")
+
+
+def _labels_twice(folder, lab):
+    (folder / "SegmentationClass").mkdir()
+    name = lab.frame_names[lab.labeller.frames[0]]
+    cv2.imwrite(str(folder / "SegmentationClass" / f"{name}.png"), np.full(lab.regions.maps.shape[1:], 2, np.uint8))
+
+
+def _classes_file(text: str):
+    def make(ctx: Ctx):
+        (ctx.tmp / "classes.json").write_text(text)
+        return ctx.base(ctx.tmp / "out", "--classes", ctx.tmp / "classes.json"), ctx.tmp / "out"
+
+    return make
 
 
 def _png_of_unselected_frame(folder, lab):
@@ -393,6 +420,14 @@ CASES = [
     Case("label-step-missing", _on_person(lambda r: None, "label", "--run", "RUN", "--round", "5"), "there is no labelling step 5"),
     Case("label-export-to-a-file", _on_person(lambda r: (r / "f").write_text("x"), "label", "export", "--run", "RUN", "--output", "RUN/f"),
          "is a file, not a folder"),
+    Case("label-export-over-users-files", _on_person(_users_folder, "label", "export", "--run", "RUN", "--output", "RUN/mine"),
+         "holds files that are not an export of this run"),
+    Case("label-import-jpeg-named-png", _on_person(_label_pngs(_jpeg_named_png), "label", "import", "--run", "RUN", "--labels", "PNGS"),
+         "is not a PNG file"),
+    Case("label-import-frame-twice", _on_person(_label_pngs(_labels_twice), "label", "import", "--run", "RUN", "--labels", "PNGS"),
+         "has labels in"),
+    Case("classes-name-not-a-string", _classes_file('{"3": 5}'), "the name of class 3 must be a non-empty string"),
+    Case("classes-empty", _classes_file("{}"), "names no class"),
     Case("label-import-no-folder", _on_person(lambda r: None, "label", "import", "--run", "RUN", "--labels", "PNGS"), "not a folder of label PNGs"),
     Case("label-import-wrong-size", _on_person(_label_pngs(_png_of_first(lambda hw: np.ones((hw[0], hw[1] + 3), np.uint8))), "label", "import",
          "--run", "RUN", "--labels", "PNGS"), "the label image is 67x48 but the run's frames are 64x48"),

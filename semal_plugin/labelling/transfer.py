@@ -17,6 +17,7 @@ of the step's regions are taken; an imported frame's regions are then labelled.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -28,6 +29,7 @@ from ..scene.io import read_image
 from .session import Labelling, frame_index
 
 FORMAT = "semal-plugin-labels"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _png(path: Path, image: np.ndarray) -> None:
@@ -65,11 +67,30 @@ def manifest(lab: Labelling) -> dict:
     }
 
 
-def export_step(lab: Labelling, output: Path | None = None) -> Path:
-    out = Path(output) if output is not None else lab.run.path / "label-export" / str(lab.step)
+def _check_export_folder(out: Path, man: dict) -> None:
+    """Refuse, before anything is written, a folder that holds files this export did not write: a
+    folder may be empty, absent, or an earlier export of the same run and step (its manifest says)."""
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: is a file, not a folder for the export")
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    try:
+        earlier = json.loads((out / "manifest.json").read_text())
+    except (OSError, ValueError):
+        earlier = None
+    if not (isinstance(earlier, dict) and earlier.get("format") == FORMAT and earlier.get("run") == man["run"] and earlier.get("step") == man["step"]):
+        raise InputError(f"{out}: holds files that are not an export of this run's labelling step {man['step']}: pass a new or empty --output folder")
+    for f in man["frames"]:
+        for key in ("image", "mask", "regions"):
+            path = out / f[key]
+            if path.parent.exists() and not path.parent.is_dir():
+                raise InputError(f"{path.parent}: is a file where the export writes a folder")
+
+
+def export_step(lab: Labelling, output: Path | None = None) -> Path:
+    out = Path(output) if output is not None else lab.run.path / "label-export" / str(lab.step)
     man = manifest(lab)
+    _check_export_folder(out, man)
     s = lab.labeller
     for f in man["frames"]:
         t = f["frame"]
@@ -91,6 +112,9 @@ def _decode(lab: Labelling, path: Path, t: int) -> np.ndarray:
     """A label PNG -> [H, W] int16 (-1 void, 0..C-1) on the step's pixels of frame t; InputError
     naming the file for a wrong size, a value or colour that is no class."""
     w, h = lab.scene.image_size
+    with open(path, "rb") as f:
+        if f.read(len(PNG_SIGNATURE)) != PNG_SIGNATURE:  # a JPEG renamed .png: lossy values would become classes
+            raise InputError(f"{path}: is not a PNG file (label images must be lossless PNGs)")
     a = read_image(path, cv2.IMREAD_UNCHANGED)
     if a.shape[:2] != (h, w):
         raise InputError(f"{path}: the label image is {a.shape[1]}x{a.shape[0]} but the run's frames are {w}x{h} (see manifest.json)")
@@ -125,7 +149,12 @@ def import_step(lab: Labelling, folder: Path) -> dict:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: not a folder of label PNGs")
-    files = {p.stem: p for sub in (folder / "SegmentationClass", folder) if sub.is_dir() for p in sorted(sub.glob("*.png"))}
+    files: dict[str, Path] = {}
+    for sub in (folder, folder / "SegmentationClass"):
+        for p in sorted(sub.glob("*.png")) if sub.is_dir() else ():
+            if p.stem in files:
+                raise InputError(f"{p}: frame {p.stem} has labels in {files[p.stem]} too: keep one of the two files")
+            files[p.stem] = p
     index, s = frame_index(lab), lab.labeller
     taken, ignored = {}, []
     for stem, path in sorted(files.items()):

@@ -137,10 +137,17 @@ def read_class_names(path: Path) -> dict[int, str]:
         if isinstance(data, dict) and "classes" in data:
             data = data["classes"]
         if isinstance(data, dict):
-            return {int(k): str(v) for k, v in data.items()}
-        return {int(c["id"]): str(c.get("name", c.get("class", f"class_{c['id']}"))) for c in data}
-    except (OSError, ValueError, TypeError, KeyError) as e:
+            names = {int(k): v for k, v in data.items()}
+        else:
+            names = {int(c["id"]): c.get("name", c.get("class", f"class_{c['id']}")) for c in data}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
         raise InputError(f"{path}: cannot read class names ({e}).") from None
+    if not names:
+        raise InputError(f"{path}: names no class (expected {{\"id\": \"name\"}} entries).")
+    for i, name in names.items():
+        if not isinstance(name, str) or not name.strip():
+            raise InputError(f"{path}: the name of class {i} must be a non-empty string, got {json.dumps(name)}.")
+    return names
 
 
 def label_free_classes(names: dict[int, str], problem: str) -> tuple[list[int], list[str]]:
