@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...field.renderer import scene_bounds, scene_points
 from ...scene import Scene
 
 CV_TO_GL = np.diag([1.0, -1.0, -1.0])  # flips camera y and z: OpenCV <-> OpenGL camera axes
@@ -26,7 +25,7 @@ def nerfstudio_frame(scene: Scene) -> tuple[np.ndarray, float]:
     """(T [3, 4], s): the dataparser transform and scale that centre the scene's box (sensor-depth
     points of the training frames, else their view frusta) at the origin with its longest
     half-extent 1."""
-    lo, hi = scene_bounds(scene, scene.train_ids, scene_points(scene, scene.train_ids, max_points=200_000))
+    lo, hi = scene.bounds(scene.train_ids, scene.points(scene.train_ids, max_points=200_000))
     centre = (lo.astype(np.float64) + hi) / 2
     half = max(float((hi - lo).max()) / 2, 1e-6)
     return np.hstack([np.eye(3), -centre[:, None]]), 1.0 / half
