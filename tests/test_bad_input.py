@@ -256,7 +256,7 @@ def _ns_checkpoint(change):
     def make_config(ctx: Ctx) -> Path:
         import torch
 
-        from semal_plugin.adapters.nerfstudio_model import checkpoint_globals
+        from semal_plugin.integrations.nerfstudio.loading import checkpoint_globals
 
         config = ctx.ns_output_copy()
         ckpt = next((config.parent / "nerfstudio_models").glob("step-*.ckpt"))

@@ -24,7 +24,7 @@ def test_wheel_layout_and_imports(tmp_path):
         z.extractall(tmp_path / "site")
     assert "semal-plugin = semal_plugin.cli.main:main" in ep
     assert "maxmin = semal_plugin.strategies.maxmin:MaxMinStrategy" in ep
-    assert "semal-data = semal_plugin.nerfstudio_plugin:semal_data" in ep  # for nerfstudio (the [nerfstudio] extra)
+    assert "semal-data = semal_plugin.integrations.nerfstudio.dataparser:semal_data" in ep  # for nerfstudio (the [nerfstudio] extra)
     # Import from the unpacked wheel in a fresh interpreter, with the editable install's finder removed.
     code = (
         "import sys; sys.meta_path[:] = [f for f in sys.meta_path if '__editable__' not in getattr(f, '__module__', '')];"

@@ -54,13 +54,11 @@ def test_the_first_paths_give_the_same_objects():
 
     extra("nerfstudio", "nerfstudio")
     import semal_plugin.adapters.nerfstudio_field as old_field
-    import semal_plugin.adapters.nerfstudio_model as old_model
     import semal_plugin.nerfstudio_plugin as old_plugin
     from semal_plugin.field import get_adapter
     from semal_plugin.integrations.nerfstudio import dataparser, field, loading, model
 
     assert old_field.NerfstudioField is field.NerfstudioField is get_adapter("nerfstudio")
-    assert old_model.without_lpips is loading.without_lpips and old_model.load_output is loading.load_output
     assert old_plugin.semal_data is dataparser.semal_data and old_plugin.SemalDataParserConfig is dataparser.SemalDataParserConfig
     # A checkpoint written before the move names the model config by its first path.
     cfg = loading.ns_model_config(field.NerfstudioField.presets["tiny"])

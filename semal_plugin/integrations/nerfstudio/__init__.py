@@ -12,7 +12,7 @@
 The modules import one another in that order only (field -> loading -> model, frame;
 dataparser -> frame). `model` and `dataparser` import nerfstudio when they are imported; the
 others only inside the functions that need it, so the adapter is listed, and says what to install,
-without nerfstudio. The old paths (semal_plugin.adapters.nerfstudio_field, .nerfstudio_model and
+without nerfstudio. The old paths (semal_plugin.adapters.nerfstudio_field and
 semal_plugin.nerfstudio_plugin) re-export these names: installed entry points and the model
 configs stored in checkpoints and ns-train outputs name them.
 """
