@@ -195,7 +195,8 @@ def step_function(field: "VolumetricField", opt) -> Callable[[Batch], torch.Tens
       fails, the same graph runs eager for the rest of the call.
     - compiled chunks (train_step, each chunk through compiled.chunk_backward), then the
       optimiser's eager `step()`. Runs when config.compile and no compile has failed, but one of
-      the other conditions does not hold (a torch optimiser, or a batch of several chunks).
+      the other conditions does not hold (a torch optimiser, a batch of several chunks, or a
+      torch that cannot trace autograd.grad).
     - eager (the same train_step and `step()`, each chunk eager): config.compile off (the `tiny`
       and `paper` presets), or compiling failed earlier in this process.
     """
