@@ -23,11 +23,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..scene.scene import scene_bounds, scene_points  # noqa: F401 - moved to the Scene (Scene.bounds)
 from .base import FieldConfig, FieldModel, RenderOutput
 from .occupancy import OccupancyGrid
 from .performance import FlushDenormalGrad, forward_flops_per_ray, use_bf16
-from .performance import cpu_has_amx, native_bf16  # noqa: F401 - tools/machine.py reads them from here
 from .sampling import alpha_weights, composite, render_depth, sample_pdf, stratified_in_intervals, stratified_samples
 
 

@@ -21,7 +21,6 @@ from ..geometry.rays import pixel_rays_torch
 from ..scene import Scene
 from .base import TrainStats
 from .compiled import FieldLoss, chunk_backward, whole_step, whole_steps
-from .compiled import compiles  # noqa: F401 - tools/bench_fields.py reads it from here
 from .losses import batch_counts
 from .occupancy import OccupancyGrid
 from .renderer import VolumetricConfig

@@ -44,7 +44,7 @@ from .base import TrainStats
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
 from .flat_adam import FlatAdam
 from .occupancy import OccupancyGrid
-from .renderer import VolumetricConfig, VolumetricRenderer, scene_bounds, scene_points
+from .renderer import VolumetricConfig, VolumetricRenderer
 from .trainer import TrainingData, train_steps
 
 
@@ -115,7 +115,7 @@ class VolumetricField(VolumetricRenderer):
 
     @classmethod
     def create(cls, scene: Scene, config: VolumetricConfig, device: torch.device, seed: int) -> "VolumetricField":
-        points = scene_points(scene, scene.train_ids)
+        points = scene.points(scene.train_ids)
         grid = None
         if config.depth_guided and points is not None:
             grid = OccupancyGrid.from_points(points, config.grid_resolution, config.grid_dilation)
@@ -125,7 +125,7 @@ class VolumetricField(VolumetricRenderer):
                 f"{config.n_coarse} stratified samples over near..far, expect a poor field",
                 stacklevel=2,
             )
-        bounds = scene_bounds(scene, scene.train_ids, points)
+        bounds = scene.bounds(scene.train_ids, points)
         return cls(config, scene.num_classes, scene.near, scene.far, bounds, grid, torch.device(device), seed)
 
     # ----- training ----------------------------------------------------------------------------

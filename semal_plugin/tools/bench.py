@@ -72,7 +72,7 @@ def run(config) -> dict:
     """The whole loop of a RunConfig, as `semal-plugin run` does it, in a fresh directory (a
     temporary one unless config.output names one)."""
     from ..field import resolve_device
-    from ..field.renderer import use_bf16
+    from ..field.performance import use_bf16
     from ..loop.controller import run as run_loop
     from ..loop.rundir import RunDir
     from .machine import machine_info

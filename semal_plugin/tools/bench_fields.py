@@ -26,7 +26,7 @@ import torch
 from ..field import FieldConfig, VolumetricField, get_adapter, resolve_device
 from ..field.base import TrainsInSteps
 from ..field.renderer import VolumetricRenderer
-from ..field.trainer import compiles
+from ..field.compiled import compiles
 from ..geometry.rays import frame_rays
 from ..scene import Scene
 from .machine import machine_info

@@ -30,6 +30,7 @@ import torch
 from ..atomic import atomic_write, atomic_write_bytes, atomic_write_json
 from ..errors import InputError
 from ..field import FieldModel
+from ..field.base import ExportsOnnx
 from ..geometry.rays import pixel_rays
 from ..scene import Scene
 from ..loop.rundir import RunDir, open_run
@@ -300,7 +301,7 @@ def export_run(
     run = open_run(run_dir, device=device)
     out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
     field = run.field(k)
-    if onnx and not hasattr(field, "export_onnx"):
+    if onnx and not isinstance(field, ExportsOnnx):
         raise InputError(f"{run_dir}: the '{field.name}' field of this run has no ONNX export")
     export_selection(
         run.scene, run.regions.maps, run.selected(k), field, out_dir, max_points=max_points,

@@ -8,7 +8,7 @@ import platform
 
 import torch
 
-from ..field.renderer import cpu_has_amx, native_bf16
+from ..field.performance import cpu_has_amx, native_bf16
 
 
 def cpu_model() -> str:

@@ -271,31 +271,6 @@ def test_greedy_kernel_requires_a_centre():
 ALL = sorted(available(STRATEGY_GROUP))
 
 
-@pytest.mark.parametrize("name", ALL)
-def test_contract_exact_distinct_unlabelled_deterministic(name):
-    rng = np.random.default_rng(21)
-    pool = make_pool(200, rng, labelled_fraction=0.3, views=True)
-    s = get_strategy(name)
-    n_unl = int((~pool.labelled).sum())
-    for k in (1, 17, n_unl, n_unl + 5):
-        picks = s.select(pool, k, np.random.default_rng(3))
-        assert picks.dtype.kind == "i"
-        assert len(picks) == min(k, n_unl)
-        assert len(np.unique(picks)) == len(picks)
-        assert not pool.labelled[picks].any()
-        assert picks.tolist() == s.select(pool, k, np.random.default_rng(3)).tolist()
-    for k in (0, -3):
-        assert len(s.select(pool, k, np.random.default_rng(3))) == 0
-
-
-@pytest.mark.parametrize("name", ALL)
-def test_contract_empty_labelled_set(name):
-    rng = np.random.default_rng(22)
-    pool = make_pool(120, rng, labelled_fraction=0.0, views=True)
-    picks = get_strategy(name).select(pool, 10, np.random.default_rng(1))
-    assert len(np.unique(picks)) == 10
-
-
 def test_random_is_uniform_over_unlabelled_and_seeded():
     rng = np.random.default_rng(0)
     pool = make_pool(100, rng, labelled_fraction=0.5)

@@ -8,7 +8,7 @@ import dataclasses
 import torch
 
 from semal_plugin.field import get_adapter
-from semal_plugin.field.renderer import cpu_has_amx, native_bf16
+from semal_plugin.field.performance import cpu_has_amx, native_bf16
 from semal_plugin.scene import load_scene
 from semal_plugin.tools.bench_fields import bench_render, bench_train
 from semal_plugin.tools.machine import machine_info
