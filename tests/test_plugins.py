@@ -155,9 +155,9 @@ def test_the_contract_suites_accept_the_installed_plugins(site):
     assert check_lines(res) == {name: "PASS" for name in (
         "loads_under_its_name", "config_is_a_frozen_dataclass", "presets_are_config_instances",
         "seed_decides_the_weights_and_fit_continues", "render_shapes_and_finite_values", "save_then_load_renders_bit_for_bit",
-        "labels_spread_to_unlabelled_pixels", "onnx_export_renders_in_onnx",
+        "a_loaded_field_trains_on_exactly", "labels_spread_to_unlabelled_pixels", "onnx_export_renders_in_onnx",
     )}, res.stdout
-    assert res.stdout.strip().splitlines()[-1] == "tiny_field: 8 of 8 checks passed"
+    assert res.stdout.strip().splitlines()[-1] == "tiny_field: 9 of 9 checks passed"
     res = cli(site, "check-strategy", "entropy_round_robin")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-2000:]
     lines = check_lines(res)

@@ -1,7 +1,8 @@
 """Files of a `VolumetricField`: its checkpoint and its ONNX export.
 
 A checkpoint is one torch.save file: format tag, adapter name, config, num_classes, near/far,
-bounds, the packed occupancy grid, the networks' state_dicts, the step and the seed. Scene-dependent
+bounds, the packed occupancy grid, the networks' state_dicts, the step and the seed, and the
+optimiser's state and the random generator's, so that a loaded field trains on exactly. Scene-dependent
 state (grid, bounds) is built in `create` from the scene's training frames and travels with it.
 
 An ONNX export maps points [N,3], viewdirs [N,3] (unit) -> sigma [N] (activated, no noise),
@@ -46,6 +47,10 @@ def save_checkpoint(field: "VolumetricField", path: Path) -> None:
         "networks": {k: v.state_dict() for k, v in field.networks.items()},
         "step": field.step,
         "seed": field.seed,
+        # what a warm resume needs to train on exactly as an uninterrupted run (absent in older files)
+        "optimizer": field.optimizer_state(),
+        "generator": field._gen.get_state(),
+        "generator_device": field.device.type,
     }
     buf = io.BytesIO()  # in memory: the bytes do not depend on the file's name
     torch.save(state, buf)

@@ -85,5 +85,14 @@ class FlatAdam:
         self.lr.fill_(self.param_groups[0]["lr"])
         return self.exp_avg, self.exp_avg_sq, self.step_count, self.lr
 
+    def state_dict(self) -> dict:
+        """The moments and the step count, for a checkpoint (the weights travel with the networks)."""
+        return {"exp_avg": self.exp_avg.detach().cpu().clone(), "exp_avg_sq": self.exp_avg_sq.detach().cpu().clone(),
+                "step_count": self.step_count.detach().cpu().clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("exp_avg", "exp_avg_sq", "step_count"):
+            getattr(self, name).copy_(state[name])
+
     def step(self) -> None:
         adam_update(self.flat.detach(), self.gradient(), *self.state(), flush_denormals=self.flush_denormals)

@@ -73,6 +73,7 @@ class VolumetricField(VolumetricRenderer):
         super().__init__(config, num_classes, near, far, bounds, grid, device, coarse, fine, seed)
         self.step = 0
         self._optimizer: torch.optim.Optimizer | FlatAdam | None = None
+        self._optimizer_state: dict | None = None  # a loaded checkpoint's, applied when the optimiser is made
 
     @abstractmethod
     def build_network(self) -> nn.Module:
@@ -92,7 +93,15 @@ class VolumetricField(VolumetricRenderer):
     def optimizer(self) -> torch.optim.Optimizer | FlatAdam:
         if self._optimizer is None:
             self._optimizer = self.make_optimizer([p for n in self.networks.values() for p in n.parameters()])
+            if self._optimizer_state is not None:
+                self._optimizer.load_state_dict(self._optimizer_state)
+                self._optimizer_state = None
         return self._optimizer
+
+    def optimizer_state(self) -> dict | None:
+        """What a checkpoint keeps of the optimiser (None before the first fit), so that a loaded
+        field trains on exactly as this one would (the warm resume of docs/extending.md)."""
+        return None if self._optimizer is None else self._optimizer.state_dict()
 
     @classmethod
     def check_config(cls, config: VolumetricConfig) -> None:
@@ -168,7 +177,11 @@ class VolumetricField(VolumetricRenderer):
             net.load_state_dict(state["networks"][k])
             net.eval()
         field.step = int(state["step"])
-        field._gen.manual_seed(field.seed + field.step)
+        if state.get("generator") is not None and state.get("generator_device") == field.device.type:
+            field._gen.set_state(state["generator"])
+        else:  # an older checkpoint, or one from another kind of device: reseeded
+            field._gen.manual_seed(field.seed + field.step)
+        field._optimizer_state = state.get("optimizer")
         return field
 
     def export_onnx(self, path: Path) -> None:

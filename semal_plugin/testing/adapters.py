@@ -122,7 +122,7 @@ class AdapterSuite:
 
     TRAINABLE = (
         "presets_are_config_instances", "seed_decides_the_weights_and_fit_continues", "render_shapes_and_finite_values",
-        "save_then_load_renders_bit_for_bit", "labels_spread_to_unlabelled_pixels",
+        "save_then_load_renders_bit_for_bit", "a_loaded_field_trains_on_exactly", "labels_spread_to_unlabelled_pixels",
     )
 
     def __init__(self, adapter: str | type[FieldModel], scene: Scene | None = None, device: str = "cpu",
@@ -271,6 +271,24 @@ class AdapterSuite:
         expect(getattr(back, "step", None) == getattr(field, "step", None), "the loaded field's step differs")
         for f in (int(scene.test_ids[1]), int(scene.train_ids[0])):
             expect(same_render(field.render_frame(scene, f), back.render_frame(scene, f)), f"frame {f} renders differently after load")
+
+    def check_a_loaded_field_trains_on_exactly(self) -> None:
+        """fit, save, load, fit gives the field that fit, fit gives: the checkpoint carries the optimiser's and the random state (a warm resume)"""
+        cls, cfg = self.cls, self.config(steps=8)
+        scene = working_scene(self.scene, cfg)
+        labels = left_half_labels(scene)
+        rays = [t.to(self.device) for t in probe_rays(scene)]
+        on, resumed = (cls.create(scene, cfg, self.device, seed=5) for _ in range(2))
+        for f in (on, resumed):
+            f.fit(scene, labels, progress=False)
+        with TemporaryDirectory(prefix="semal-check-") as tmp:
+            resumed.save(Path(tmp) / "field.ckpt")
+            resumed = cls.load(Path(tmp) / "field.ckpt", self.device)
+        for f in (on, resumed):
+            f.fit(scene, labels, progress=False)
+        expect(same_render(on.render_rays(*rays), resumed.render_rays(*rays)),
+               "a field that trained on after save and load renders differently from one that trained on without: "
+               "save must keep the optimiser's state and the random generator's")
 
     def check_labels_spread_to_unlabelled_pixels(self) -> None:
         """labels on the left half of every frame raise the accuracy on the right half"""

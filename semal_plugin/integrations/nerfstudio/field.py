@@ -125,6 +125,7 @@ class NerfstudioField(FieldModel):
         self._device = torch.device(device)
         self.seed, self.step = int(seed), int(step)
         self._optimizer: torch.optim.Optimizer | None = None
+        self._optimizer_state: dict | None = None  # a loaded checkpoint's, applied when the optimiser is made
         self._callbacks: list | None = None
 
     @property
@@ -214,6 +215,9 @@ class NerfstudioField(FieldModel):
         if self._optimizer is None:
             groups = self.model.get_param_groups()
             self._optimizer = torch.optim.Adam([{"params": p} for p in groups.values()], lr=self.config.lr, eps=1e-15)
+            if self._optimizer_state is not None:
+                self._optimizer.load_state_dict(self._optimizer_state)
+                self._optimizer_state = None
         return self._optimizer
 
     def run_callbacks(self, step: int, location: str) -> None:
@@ -313,6 +317,8 @@ class NerfstudioField(FieldModel):
             "model": self.model.state_dict(),
             "step": self.step,
             "seed": self.seed,
+            # Adam's moments, so that a loaded field trains on exactly (the rays' generator is seeded by the step)
+            "optimizer": None if self._optimizer is None else self._optimizer.state_dict(),
         }
         buf = io.BytesIO()
         torch.save(state, buf)
@@ -335,4 +341,5 @@ class NerfstudioField(FieldModel):
                     state["near"], state["far"], torch.device(device), state["seed"], state["step"])
         if field.step:  # the proposal weights' annealing is the sampler's state, not the weights'
             field.run_callbacks(field.step - 1, "BEFORE_TRAIN_ITERATION")
+        field._optimizer_state = state.get("optimizer")
         return field
