@@ -33,6 +33,7 @@ from torch import nn
 from semal_plugin.adapters.hash_encoding import HashEncoding
 from semal_plugin.scene import Scene
 from semal_plugin.field import VolumetricConfig, VolumetricField
+from semal_plugin.field.base import check_bounds
 
 
 @dataclass(frozen=True)
@@ -225,6 +226,16 @@ class HashGridField(VolumetricField):
         # Instant-NGP sizes with NeRF sampling (64 stratified + 128 importance samples): a GPU preset.
         "paper": HashGridConfig(steps=30_000, rays_per_step=4096, lr=1e-2, lr_decay_steps=30_000, sigma_noise_std=0.0),
     }
+
+    @classmethod
+    def check_config(cls, config: HashGridConfig) -> None:
+        super().check_config(config)
+        check_bounds(config, {
+            "num_levels": (1, True), "features_per_level": (1, True), "log2_table_size": (1, True), "base_resolution": (1, True),
+            "max_resolution": (config.base_resolution, True), "box_margin": (0, True), "width": (1, True), "geo_features": (0, True),
+            "colour_layers": (1, True), "sh_degree": (0, True), "semantic_levels": (1, True), "semantic_freqs": (0, True),
+            "semantic_layers": (1, True), "fallback_coarse": (1, True), "fallback_fine": (0, True), "table_lr_scale": (0, False),
+        }, {"log2_table_size": 30, "sh_degree": 4, "semantic_levels": config.num_levels})  # int32 indices; SH up to degree 4
 
     @classmethod
     def create(cls, scene: Scene, config: HashGridConfig, device: torch.device, seed: int) -> "HashGridField":

@@ -30,7 +30,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from semal_plugin.errors import InputError
 from semal_plugin.field import VolumetricConfig, VolumetricField
+from semal_plugin.field.base import check_bounds
 from semal_plugin.field.performance import linear
 
 
@@ -263,6 +265,15 @@ class SemanticNeRF(VolumetricField):
         ),
         "paper": SemanticNeRFConfig(),
     }
+
+    @classmethod
+    def check_config(cls, config: SemanticNeRFConfig) -> None:
+        super().check_config(config)
+        check_bounds(config, {"pos_freqs": (0, True), "dir_freqs": (0, True), "scene_scale": (0, False), "depth": (1, True),
+                              "width": (1, True), "rgb_width": (1, True), "semantic_width": (1, True)})
+        for s in config.skips:  # the encoded input joins the layer after the skip: layer s + 1 must exist
+            if not 0 <= s <= config.depth - 2:
+                raise InputError(f"--model-config.skips must name trunk layers 0..{config.depth - 2} (depth {config.depth}), got {s}")
 
     def build_network(self) -> nn.Module:
         return FusedSemanticNeRFNet(self.config, self.num_classes)

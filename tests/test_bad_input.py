@@ -123,6 +123,16 @@ def _run(*extra):
     return lambda ctx: (ctx.base(ctx.tmp / "out", *extra), ctx.tmp / "out")
 
 
+def _run_nerf(*extra):
+    """`run` of the semantic_nerf tiny preset (Ctx.base runs hash_grid)."""
+    def make(ctx: Ctx):
+        args = ctx.base(ctx.tmp / "out", *extra)
+        args[args.index("hash_grid")] = "semantic_nerf"
+        return args, ctx.tmp / "out"
+
+    return make
+
+
 def _on_run(prepare, *extra):
     """A command on a copy of the finished run, after `prepare(run_dir)`."""
 
@@ -334,8 +344,21 @@ CASES = [
     Case("label-port-negative", _on_run(lambda r: None, "label", "--run", "RUN", "--port", "-1"), "--port must be 0"),
     Case("output-empty", lambda c: (c.base(""), None), "--output must name a run directory"),
     Case("initial-fraction-all", _run("--initial-fraction", "1"), "--rounds 2 is more than this budget allows"),
-    Case("seed-negative", _run("--seed", "-1"), "--seed must be a non-negative integer"),
-    Case("scene-seed-negative", _run("--scene-seed", "-1"), "--scene-seed must be a non-negative integer"),
+    Case("seed-negative", _run("--seed", "-1"), "--seed must be an integer in 0..4294967295"),
+    Case("seed-beyond-64-bits", _run("--seed", "18446744073709551616"), "--seed must be an integer in 0..4294967295"),
+    Case("scene-seed-negative", _run("--scene-seed", "-1"), "--scene-seed must be an integer in 0..4294967295"),
+    # every float of a model config finite, every size in range, before anything is written
+    Case("model-config-lr-nan", _run("--model-config.lr", "nan"), "--model-config.lr must be a finite number, got nan"),
+    Case("model-config-smoothness-inf", _run("--model-config.semantic-smoothness", "inf"), "--model-config.semantic-smoothness must be a finite"),
+    Case("hash-grid-sh-degree-10", _run("--model-config.sh-degree", "10"), "--model-config.sh-degree must be <= 4"),
+    Case("hash-grid-num-levels-0", _run("--model-config.num-levels", "0"), "--model-config.num-levels must be >= 1"),
+    Case("hash-grid-features-per-level-0", _run("--model-config.features-per-level", "0"), "--model-config.features-per-level must be >= 1"),
+    Case("nerf-pos-freqs-negative", _run_nerf("--model-config.pos-freqs", "-1"), "--model-config.pos-freqs must be >= 0"),
+    Case("nerf-width-0", _run_nerf("--model-config.width", "0"), "--model-config.width must be >= 1"),
+    Case("nerf-depth-negative", _run_nerf("--model-config.depth", "-1"), "--model-config.depth must be >= 1"),
+    Case("nerf-rgb-width-0", _run_nerf("--model-config.rgb-width", "0"), "--model-config.rgb-width must be >= 1"),
+    Case("nerf-scene-scale-0", _run_nerf("--model-config.scene-scale", "0"), "--model-config.scene-scale must be > 0"),
+    Case("nerf-skip-beyond-the-trunk", _run_nerf("--model-config.skips", "99"), "--model-config.skips must name trunk layers"),
     Case("scene-frames-4", _run("--scene-frames", "4"), "--scene-frames must be at least 5"),
     Case("scene-frames-not-builtin", _run("--scene-frames", "900"), "--scene-frames applies to the built-in room"),
     Case("scene-void-not-synthetic", _run("--scene-void"), "--scene-void applies to the built-in room"),
@@ -391,6 +414,11 @@ CASES = [
     Case("export-round-missing", _on_run(lambda r: None, "export", "--run", "RUN", "--round", "7"), "rounds with a selection are 0"),
     # sweeps: every name and value checked before anything is trained or written
     Case("compare-misspelled", _compare("--strategies", "random", "maxmn"), "unknown strategy 'maxmn'"),
+    Case("info-scene-seed-negative", lambda c: (["info", "--scene-seed", "-1"], None), "--scene-seed must be an integer in 0.."),
+    Case("bench-select-no-regions", lambda c: (["bench", "select", "--regions", "0", "--k", "0"], None), "--regions must be at least 2"),
+    Case("bench-select-k-beyond-regions", lambda c: (["bench", "select", "--regions", "10", "--k", "11"], None), "--k must be at most --regions"),
+    Case("bench-train-steps-negative", lambda c: (["bench", "train", "--steps", "-1"], None), "--steps must be at least 1"),
+    Case("bench-render-no-rays", lambda c: (["bench", "render", "--rays", "0"], None), "--rays must be at least 1"),
     Case("bench-train-scene-frames-2", lambda c: (["bench", "train", "--scene-frames", "2"], None), "--scene-frames must be at least 5"),
     Case("bench-train-data-without-path", lambda c: (["bench", "train", "--data", "replica"], None), "--data replica needs a path"),
     Case("bench-render-scene-missing", lambda c: (["bench", "render", "--data", "replica", "--data-path", c.tmp / "nope"], None), "nope: directory not found"),
@@ -403,7 +431,8 @@ CASES = [
     Case("compare-seed-twice", _compare("--strategies", "random", "--seeds", "0", "0"), "--seeds lists a value twice"),
     Case("compare-workers-0", _compare("--strategies", "random", "--workers", "0"), "--workers must be at least 1"),
     Case("compare-rounds-0", _compare("--strategies", "random", "--rounds", "0"), "--rounds must be at least 1"),
-    Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seed must be a non-negative integer"),
+    Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seeds must be integers in 0..4294967295"),
+    Case("compare-seed-beyond-64-bits", _compare("--strategies", "random", "--seeds", "18446744073709551616"), "--seeds must be integers in 0.."),
     Case("compare-address-without-ray", _compare("--strategies", "random", "--address", "auto"), "--address names a Ray cluster"),
     Case("compare-cpus-per-run-0", _compare("--strategies", "random", "--backend", "ray", "--cpus-per-run", "0"), "--cpus-per-run must be positive"),
     # a person in the loop: runs, the labelling page and label PNGs from other tools

@@ -8,6 +8,8 @@ docs/extending.md#the-fieldmodel-contract; the capabilities are docs/extending.m
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,7 +76,11 @@ class FieldModel(ABC):
     @classmethod
     def check_config(cls, config: FieldConfig) -> None:
         """Refuse, with one InputError naming the option, a config this adapter cannot run; called
-        before a run writes anything. Adapters with options of their own extend it."""
+        before a run writes anything. Adapters with options of their own extend it (check_bounds)."""
+        for f in dataclasses.fields(config):
+            v = getattr(config, f.name)
+            if isinstance(v, float) and not math.isfinite(v):
+                raise InputError(f"--model-config.{flag(f.name)} must be a finite number, got {v}")
         if config.image_width < 0:
             raise InputError(f"--model-config.image-width must be 0 (the scene's width) or positive, got {config.image_width}")
 
@@ -146,6 +152,24 @@ class ExportsOnnx(Protocol):
 
     def export_onnx(self, path: Path) -> None:
         """Write the field to `path` as the `onnx` adapter reads it."""
+
+
+def flag(option: str) -> str:
+    """The command-line spelling of a config field: lr_decay_rate -> lr-decay-rate."""
+    return option.replace("_", "-")
+
+
+def check_bounds(config: FieldConfig, lowest: dict[str, tuple[float, bool]], highest: dict[str, float] | None = None) -> None:
+    """One InputError naming the first option out of its bounds: `lowest` = {option: (the lowest
+    value, whether the lowest itself is allowed)}, `highest` = {option: the highest allowed value}."""
+    for name, (low, inclusive) in lowest.items():
+        v = getattr(config, name)
+        if v < low or (v == low and not inclusive):
+            raise InputError(f"--model-config.{flag(name)} must be {'>=' if inclusive else '>'} {low}, got {v}")
+    for name, high in (highest or {}).items():
+        v = getattr(config, name)
+        if v > high:
+            raise InputError(f"--model-config.{flag(name)} must be <= {high}, got {v}")
 
 
 def get_adapter(name: str) -> type[FieldModel]:

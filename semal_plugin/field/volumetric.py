@@ -39,8 +39,7 @@ import torch
 from torch import nn
 
 from ..scene import Scene
-from ..errors import InputError
-from .base import TrainStats
+from .base import TrainStats, check_bounds
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
 from .flat_adam import FlatAdam
 from .occupancy import OccupancyGrid
@@ -106,21 +105,14 @@ class VolumetricField(VolumetricRenderer):
     @classmethod
     def check_config(cls, config: VolumetricConfig) -> None:
         super().check_config(config)
-        rules = {  # option: (lowest allowed value, whether the lowest itself is allowed)
+        check_bounds(config, {  # option: (lowest allowed value, whether the lowest itself is allowed)
             "steps": (0, True), "rays_per_step": (1, True), "images_per_step": (0, True), "lr": (0, False),
             "lr_decay_rate": (0, False), "lr_decay_steps": (0, False), "semantic_weight": (0, True),
             "n_coarse": (1, True), "n_fine": (0, True), "sigma_noise_std": (0, True), "grid_resolution": (1, True),
             "grid_dilation": (0, True), "grid_runs": (1, True), "depth_weight": (0, True),
             "labelled_ray_fraction": (0, True), "chunk_samples": (1, True), "train_chunk_samples": (0, True),
             "semantic_smoothness": (0, True), "smoothness_radius": (0, False), "smoothness_colour_tau": (0, False),
-        }
-        for name, (low, inclusive) in rules.items():
-            v = getattr(config, name)
-            if v < low or (v == low and not inclusive):
-                bound = f">= {low}" if inclusive else f"> {low}"
-                raise InputError(f"--model-config.{name.replace('_', '-')} must be {bound}, got {v}")
-        if config.labelled_ray_fraction > 1:
-            raise InputError(f"--model-config.labelled-ray-fraction must lie in [0, 1], got {config.labelled_ray_fraction}")
+        }, {"labelled_ray_fraction": 1})
 
     @classmethod
     def create(cls, scene: Scene, config: VolumetricConfig, device: torch.device, seed: int) -> "VolumetricField":

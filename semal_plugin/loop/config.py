@@ -22,6 +22,8 @@ Granularity = Literal["superpixel", "image"]
 Oracle = Literal["ground_truth", "person"]
 
 
+SEED_LIMIT = 2**32  # seeds are numpy's, torch's and derived ones (seed * 1_000_003 + step): 32 bits keep all in range
+
 @dataclass
 class RunConfig:
     """One active-learning run (paper Sec. IV-B: 4 rounds, 5% random start, +5% per round)."""
@@ -104,8 +106,8 @@ class RunConfig:
         if self.superpixels < 1:
             raise InputError(f"--superpixels must be at least 1 per image, got {self.superpixels}")
         for name in ("seed", "scene_seed"):
-            if getattr(self, name) < 0:
-                raise InputError(f"--{name.replace('_', '-')} must be a non-negative integer, got {getattr(self, name)}")
+            if not 0 <= getattr(self, name) < SEED_LIMIT:
+                raise InputError(f"--{name.replace('_', '-')} must be an integer in 0..{SEED_LIMIT - 1}, got {getattr(self, name)}")
         if self.output == Path("."):
             raise InputError("--output must name a run directory, not the current directory")
         if self.scene_frames is not None and self.scene_frames < 5:

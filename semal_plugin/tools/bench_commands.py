@@ -13,6 +13,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from ..errors import InputError
 from ..field import FieldConfig
 from ..loop.config import DataKind, RunConfig
 
@@ -144,9 +145,24 @@ def _bench_scene(cmd):
     return working_scene(config.resolved())
 
 
+# The least value of each count flag of the bench commands (bench run's options are RunConfig's, checked there).
+LEAST = {"steps": 1, "rays": 1, "regions": 2, "k": 1, "feature_dim": 1, "frames": 1, "width": 1, "height": 1, "train_steps": 0}
+
+
+def check_counts(cmd) -> None:
+    """One InputError for a count flag below its least, before any scene is made or loaded."""
+    for f in dataclasses.fields(cmd):
+        if f.name in LEAST and getattr(cmd, f.name) < LEAST[f.name]:
+            raise InputError(f"--{f.name.replace('_', '-')} must be at least {LEAST[f.name]}, got {getattr(cmd, f.name)}")
+    if isinstance(cmd, BenchSelect) and cmd.k > cmd.regions:
+        raise InputError(f"--k must be at most --regions ({cmd.regions}), got {cmd.k}")
+
+
 def bench_command(cmd, console: Console) -> None:
     """Run one bench command and print its result (a table, or JSON with --json)."""
     from . import bench
+
+    check_counts(cmd)
 
     if isinstance(cmd, BenchTrain):
         from .bench_fields import bench_train

@@ -43,6 +43,7 @@ import torch
 from ...atomic import atomic_write_bytes
 from ...errors import InputError
 from ...field import FieldConfig, FieldModel, RenderOutput, TrainStats
+from ...field.base import check_bounds
 from ...field.checkpoint import config_from_dict
 from ...field.trainer import TrainingData, _progress
 from ...scene import Scene
@@ -136,15 +137,12 @@ class NerfstudioField(FieldModel):
     def check_config(cls, config: NerfstudioConfig) -> None:
         super().check_config(config)
         require_nerfstudio()
-        for name, low in (("steps", 0), ("rays_per_step", 1), ("num_levels", 1), ("max_res", 1), ("log2_hashmap_size", 1),
-                          ("proposal_num_levels", 1), ("proposal_log2_hashmap_size", 1), ("proposal_hidden_dim", 1),
-                          ("num_nerf_samples_per_ray", 1), ("render_chunk_rays", 1)):
-            if getattr(config, name) < low:
-                raise InputError(f"--model-config.{name.replace('_', '-')} must be >= {low}, got {getattr(config, name)}")
-        if config.lr <= 0:
-            raise InputError(f"--model-config.lr must be > 0, got {config.lr}")
-        if not 0 <= config.labelled_ray_fraction <= 1:
-            raise InputError(f"--model-config.labelled-ray-fraction must lie in [0, 1], got {config.labelled_ray_fraction}")
+        check_bounds(config, {
+            "steps": (0, True), "rays_per_step": (1, True), "num_levels": (1, True), "max_res": (1, True),
+            "log2_hashmap_size": (1, True), "proposal_num_levels": (1, True), "proposal_log2_hashmap_size": (1, True),
+            "proposal_hidden_dim": (1, True), "num_nerf_samples_per_ray": (1, True), "render_chunk_rays": (1, True),
+            "lr": (0, False), "labelled_ray_fraction": (0, True),
+        }, {"labelled_ray_fraction": 1})
         n = len(config.num_proposal_samples_per_ray)
         if not n or min(config.num_proposal_samples_per_ray) < 1:
             raise InputError("--model-config.num-proposal-samples-per-ray needs positive sample counts, one per proposal network")

@@ -11,6 +11,7 @@ built here has that metric left out (`without_lpips`).
 from __future__ import annotations
 
 import contextlib
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,8 +25,14 @@ from .frame import UNLABELLED, class_colours
 
 
 def require_nerfstudio() -> None:
+    """nerfstudio imported (its modules that the adapter uses loaded once, without the torch
+    deprecation warnings they print while importing, which would come before our one sentence), or
+    an InputError saying how to install it."""
     try:
-        import nerfstudio  # noqa: F401
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            import nerfstudio.engine.trainer  # noqa: F401
+            import nerfstudio.models.semantic_nerfw  # noqa: F401
     except ImportError:
         raise InputError(
             "model 'nerfstudio' needs nerfstudio, which is not installed: bash scripts/setup.sh --with-nerfstudio "
