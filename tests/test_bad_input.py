@@ -133,6 +133,31 @@ def _run_nerf(*extra):
     return make
 
 
+def _config_value(name: str, value):
+    def prepare(run: Path):
+        d = json.loads((run / "config.json").read_text())
+        d[name] = value
+        (run / "config.json").write_text(json.dumps(d))
+
+    return prepare
+
+
+def _truncate(name: str):
+    return lambda run: (run / name).write_bytes((run / name).read_bytes()[:100])
+
+
+def _label_file_value(value: int):
+    """Every region of labelling step 0 labelled with class 0, then one pixel of frame 0's file set to `value`."""
+    def prepare(run: Path):
+        _label_all(run)
+        f = sorted((run / "labels").glob("frame_*.npy"))[0]
+        a = np.load(f)
+        a.flat[0] = value
+        np.save(f, a)
+
+    return prepare
+
+
 def _on_run(prepare, *extra):
     """A command on a copy of the finished run, after `prepare(run_dir)`."""
 
@@ -405,6 +430,10 @@ CASES = [
     Case("resume-a-file", lambda c: ((c.tmp / "f").write_text("x"), ["run", "--resume", c.tmp / "f"])[1:] + (c.tmp / "f",), "not a run directory"),
     Case("resume-missing", lambda c: (["run", "--resume", c.tmp / "nope"], c.tmp / "nope"), "not a run directory"),
     Case("resume-config-list", _on_run(_write("config.json", "[]"), "run", "--resume", "RUN"), "not a valid run config"),
+    Case("resume-config-rounds-a-word", _on_run(_config_value("rounds", "two"), "run", "--resume", "RUN"), "'rounds' must be int, got \"two\""),
+    Case("resume-regions-truncated", _on_run(_truncate("regions.npz"), "run", "--resume", "RUN", "--rounds", "3"), "regions.npz: not a readable region file"),
+    Case("label-regions-truncated", _on_person(_truncate("regions.npz"), "label", "--run", "RUN"), "regions.npz: not a readable region file"),
+    Case("person-label-file-class-outside", _on_person(_label_file_value(77), "run", "--resume", "RUN"), "holds the value 77, but the run has"),
     Case("resume-metrics-empty", _on_run(_write("metrics.json", "{}"), "run", "--resume", "RUN"), "not a semal-plugin metrics file"),
     Case("resume-metrics-not-json", _on_run(_write("metrics.json", "{"), "run", "--resume", "RUN"), "metrics.json: not valid JSON"),
     Case("resume-other-strategy", _on_run(lambda r: None, "run", "--resume", "RUN", "--strategy", "coreset"), "--strategy contradicts the run"),

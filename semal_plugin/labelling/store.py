@@ -82,9 +82,16 @@ class LabelStore:
             raise InputError(f"{p}: a label file must be int16 {self.shape[1]}x{self.shape[0]}, got {a.dtype} {a.shape}")
         return a
 
-    def read_all(self) -> np.ndarray:
-        """[n_train, H, W] int16, every frame (the PersonOracle's input)."""
-        return np.stack([self.read(t) for t in range(self.regions.maps.shape[0])])
+    def read_all(self, num_classes: int | None = None) -> np.ndarray:
+        """[n_train, H, W] int16, every frame (the PersonOracle's input); with `num_classes`, a frame
+        file holding a class the run does not have is an InputError naming it."""
+        frames = [self.read(t) for t in range(self.regions.maps.shape[0])]
+        for t, a in enumerate(frames):
+            if num_classes is not None and a.size and (int(a.max()) >= num_classes or int(a.min()) < NOT_LABELLED):
+                bad = int(a.max()) if int(a.max()) >= num_classes else int(a.min())
+                raise InputError(f"{self.frame_path(t)}: holds the value {bad}, but the run has {num_classes} classes "
+                                 f"(0..{num_classes - 1}; -1 void, {NOT_LABELLED} not labelled)")
+        return np.stack(frames)
 
     @contextlib.contextmanager
     def lock(self):

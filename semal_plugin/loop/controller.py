@@ -182,7 +182,14 @@ class Loop:
         self.device = resolve_device(config.device)
         self.scene = scene = working_scene(config)
         self.adapter.check_scene(scene, config.model_config)
-        self.regions = regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
+        if self.resume and rd.regions_path.exists():  # the run's own partition (a file that does not load is named)
+            self.regions = regions = Regions.load(rd.regions_path)
+            w, h = scene.image_size
+            if regions.maps.shape != (len(scene.train_ids), h, w):
+                raise InputError(f"{rd.regions_path}: the run's regions cover {regions.maps.shape[0]} frames of "
+                                 f"{regions.maps.shape[2]}x{regions.maps.shape[1]}, its scene now {len(scene.train_ids)} of {w}x{h}")
+        else:
+            self.regions = regions = cached_regions(scene.images[scene.train_ids], config.granularity, SeedsParams(config.superpixels), cache_root() / "regions")
         self.person = config.oracle == "person"
         if not self.person:
             self.oracle = GroundTruthOracle(scene.labels[scene.train_ids], regions)
@@ -240,7 +247,7 @@ class Loop:
                 soft_wrap=True, markup=False, highlight=False,
             )
             return True
-        self.oracle = PersonOracle(self.store.read_all(), self.regions)
+        self.oracle = PersonOracle(self.store.read_all(self.scene.num_classes), self.regions)
         return False
 
     def round(self, k: int) -> None:

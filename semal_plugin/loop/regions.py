@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,8 +63,8 @@ class Regions:
         try:
             with np.load(path) as z:
                 return cls(maps=z["maps"], granularity=str(z["granularity"]))
-        except (OSError, KeyError, ValueError) as e:
-            raise InputError(f"{path}: not a readable region file ({e})") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise InputError(f"{path}: not a readable region file ({e or type(e).__name__})") from None
 
 
 def seeds_grid_fits(width: int, height: int, superpixels: int) -> bool:

@@ -91,7 +91,9 @@ class RunDir:
             d = json.loads(p.read_text())
             if isinstance(d, dict) and "model_config" not in d:
                 d = self._upgrade(d)
-            return RunConfig.from_json(d).resolved()
+            config = RunConfig.from_json(d)
+            _check_stored_types(config, p)
+            return config.resolved()
         except FileNotFoundError:
             raise InputError(f"{p}: no run here (config.json is missing)") from None
         except (json.JSONDecodeError, TypeError, ValueError) as e:
@@ -139,6 +141,18 @@ class RunDir:
     def save_field(self, field: FieldModel, k: int) -> None:
         """Round k's checkpoint through a temporary name (any adapter's `save`)."""
         atomic_write(self.checkpoint(k), field.save)
+
+
+def _check_stored_types(config: RunConfig, path: Path) -> None:
+    """Each option of a stored config has its option's type ("rounds": "two" is named here, not met
+    later as a traceback); options whose default is None or a list are checked where they are used."""
+    for f in dataclasses.fields(config):
+        default, v = f.default, getattr(config, f.name)
+        want = {bool: (bool,), int: (int,), float: (int, float), str: (str,)}.get(type(default))
+        if want is None:
+            continue
+        if not isinstance(v, want) or (isinstance(v, bool) and type(default) is not bool):
+            raise InputError(f"{path}: '{f.name}' must be {type(default).__name__}, got {json.dumps(v)}")
 
 
 @dataclass
