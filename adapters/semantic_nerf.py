@@ -273,7 +273,8 @@ class SemanticNeRF(VolumetricField):
                               "width": (1, True), "rgb_width": (1, True), "semantic_width": (1, True)})
         for s in config.skips:  # the encoded input joins the layer after the skip: layer s + 1 must exist
             if not 0 <= s <= config.depth - 2:
-                raise InputError(f"--model-config.skips must name trunk layers 0..{config.depth - 2} (depth {config.depth}), got {s}")
+                raise InputError(f"--model-config.skips must name trunk layers 0..{config.depth - 2} of a "
+                                 f"--model-config.depth {config.depth} trunk, got {s} (skips are {config.skips})")
 
     def build_network(self) -> nn.Module:
         return FusedSemanticNeRFNet(self.config, self.num_classes)

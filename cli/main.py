@@ -26,7 +26,7 @@ from semal_plugin.errors import InputError
 from semal_plugin.experiments.compare import SweepConfig
 from semal_plugin.experiments.ray_sweep import SweepFailed
 from semal_plugin.field import get_adapter
-from semal_plugin.loop.config import SEED_LIMIT, DataKind, Granularity, Oracle, RunConfig
+from semal_plugin.loop.config import DataKind, Granularity, Oracle, RunConfig, check_seed
 from semal_plugin.testing.cli import CheckAdapter, CheckStrategy, check_plugin
 from semal_plugin.tools.bench_commands import BENCH, bench_command
 
@@ -246,8 +246,7 @@ def handle(cmd, argv: list[str]) -> int:
         from semal_plugin.scene import load_scene
         from semal_plugin.tools.info import info_table, scene_info
 
-        if not 0 <= cmd.scene_seed < SEED_LIMIT:
-            raise InputError(f"--scene-seed must be an integer in 0..{SEED_LIMIT - 1}, got {cmd.scene_seed}")
+        check_seed(cmd.scene_seed, "--scene-seed")
         info = scene_info(load_scene(cmd.data, cmd.data_path, seed=cmd.scene_seed))
         if cmd.json:
             print(json.dumps(info))

@@ -256,6 +256,12 @@ def _jpeg_named_png(folder, lab):
     (folder / f"{name}.jpg").replace(folder / f"{name}.png")
 
 
+def _folder_named_png(folder, lab):
+    path = folder / f"{lab.frame_names[lab.labeller.frames[0]]}.png"
+    path.unlink()
+    path.mkdir()
+
+
 def _labels_twice(folder, lab):
     (folder / "SegmentationClass").mkdir()
     name = lab.frame_names[lab.labeller.frames[0]]
@@ -460,8 +466,8 @@ CASES = [
     Case("compare-seed-twice", _compare("--strategies", "random", "--seeds", "0", "0"), "--seeds lists a value twice"),
     Case("compare-workers-0", _compare("--strategies", "random", "--workers", "0"), "--workers must be at least 1"),
     Case("compare-rounds-0", _compare("--strategies", "random", "--rounds", "0"), "--rounds must be at least 1"),
-    Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seeds must be integers in 0..4294967295"),
-    Case("compare-seed-beyond-64-bits", _compare("--strategies", "random", "--seeds", "18446744073709551616"), "--seeds must be integers in 0.."),
+    Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seeds must be an integer in 0..4294967295"),
+    Case("compare-seed-beyond-64-bits", _compare("--strategies", "random", "--seeds", "18446744073709551616"), "--seeds must be an integer in 0.."),
     Case("compare-address-without-ray", _compare("--strategies", "random", "--address", "auto"), "--address names a Ray cluster"),
     Case("compare-cpus-per-run-0", _compare("--strategies", "random", "--backend", "ray", "--cpus-per-run", "0"), "--cpus-per-run must be positive"),
     # a person in the loop: runs, the labelling page and label PNGs from other tools
@@ -482,6 +488,8 @@ CASES = [
          "holds files that are not an export of this run"),
     Case("label-import-jpeg-named-png", _on_person(_label_pngs(_jpeg_named_png), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "is not a PNG file"),
+    Case("label-import-folder-named-png", _on_person(_label_pngs(_folder_named_png), "label", "import", "--run", "RUN", "--labels", "PNGS"),
+         "file not found"),
     Case("label-import-frame-twice", _on_person(_label_pngs(_labels_twice), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "has labels in"),
     Case("classes-name-not-a-string", _classes_file('{"3": 5}'), "the name of class 3 must be a non-empty string"),

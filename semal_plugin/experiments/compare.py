@@ -19,7 +19,7 @@ from typing import Literal
 
 from ..atomic import atomic_write_json
 from ..errors import InputError
-from ..loop.config import SEED_LIMIT, Granularity, RunConfig
+from ..loop.config import Granularity, RunConfig, check_seed
 from ..loop.controller import finished_rounds, run
 from ..loop.rundir import RunDir
 from ..strategies.base import get_strategy
@@ -65,8 +65,7 @@ class SweepConfig(RunConfig):
             if len(set(values)) != len(values):
                 raise InputError(f"{what} lists a value twice: {' '.join(map(str, values))}")
         for seed in self.seeds:
-            if not 0 <= seed < SEED_LIMIT:
-                raise InputError(f"--seeds must be integers in 0..{SEED_LIMIT - 1}, got {seed}")
+            check_seed(seed, "--seeds")
         for name in self.strategies:
             get_strategy(name)
         if self.workers < 1:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,6 +144,14 @@ class TrainsInSteps(Protocol):
 
     def train_steps(self, data: Any, steps: int, progress: bool = False) -> TrainStats:
         """`steps` optimisation steps on what `prepare_training` returned, continuing from the current weights."""
+
+
+def fit_in_steps(field: TrainsInSteps, scene: Scene, labels: np.ndarray, steps: int, progress: bool) -> TrainStats:
+    """`fit` of a field that trains in steps: its setup and `steps` steps, timed together."""
+    t_start = time.perf_counter()
+    stats = field.train_steps(field.prepare_training(scene, labels), steps, progress)
+    stats.seconds = time.perf_counter() - t_start
+    return stats
 
 
 @runtime_checkable

@@ -29,7 +29,6 @@ field/flat_adam.py and field/compiled.py.
 
 from __future__ import annotations
 
-import time
 import warnings
 from abc import abstractmethod
 from pathlib import Path
@@ -39,7 +38,7 @@ import torch
 from torch import nn
 
 from ..scene import Scene
-from .base import TrainStats, check_bounds
+from .base import TrainStats, check_bounds, fit_in_steps
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
 from .flat_adam import FlatAdam
 from .occupancy import OccupancyGrid
@@ -100,7 +99,7 @@ class VolumetricField(VolumetricRenderer):
     def optimizer_state(self) -> dict | None:
         """What a checkpoint keeps of the optimiser (None before the first fit), so that a loaded
         field trains on exactly as this one would (the warm resume of docs/extending.md)."""
-        return None if self._optimizer is None else self._optimizer.state_dict()
+        return self._optimizer_state if self._optimizer is None else self._optimizer.state_dict()
 
     @classmethod
     def check_config(cls, config: VolumetricConfig) -> None:
@@ -150,10 +149,7 @@ class VolumetricField(VolumetricRenderer):
         return train_steps(self, data, steps, progress)
 
     def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
-        t_start = time.perf_counter()
-        stats = self.train_steps(self.prepare_training(scene, labels), self.config.steps, progress)
-        stats.seconds = time.perf_counter() - t_start
-        return stats
+        return fit_in_steps(self, scene, labels, self.config.steps, progress)
 
     # ----- files -------------------------------------------------------------------------------
     def save(self, path: Path) -> None:

@@ -112,10 +112,10 @@ def _decode(lab: Labelling, path: Path, t: int) -> np.ndarray:
     """A label PNG -> [H, W] int16 (-1 void, 0..C-1) on the step's pixels of frame t; InputError
     naming the file for a wrong size, a value or colour that is no class."""
     w, h = lab.scene.image_size
+    a = read_image(path, cv2.IMREAD_UNCHANGED)  # a folder named .png or an undecodable file: its sentence
     with open(path, "rb") as f:
         if f.read(len(PNG_SIGNATURE)) != PNG_SIGNATURE:  # a JPEG renamed .png: lossy values would become classes
             raise InputError(f"{path}: is not a PNG file (label images must be lossless PNGs)")
-    a = read_image(path, cv2.IMREAD_UNCHANGED)
     if a.shape[:2] != (h, w):
         raise InputError(f"{path}: the label image is {a.shape[1]}x{a.shape[0]} but the run's frames are {w}x{h} (see manifest.json)")
     C = lab.scene.num_classes

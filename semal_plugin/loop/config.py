@@ -24,6 +24,12 @@ Oracle = Literal["ground_truth", "person"]
 
 SEED_LIMIT = 2**32  # seeds are numpy's, torch's and derived ones (seed * 1_000_003 + step): 32 bits keep all in range
 
+
+def check_seed(value: int, option: str) -> None:
+    """One InputError unless `value` is a seed of 32 bits; `option` names the flag (--seed, --seeds)."""
+    if not 0 <= value < SEED_LIMIT:
+        raise InputError(f"{option} must be an integer in 0..{SEED_LIMIT - 1}, got {value}")
+
 @dataclass
 class RunConfig:
     """One active-learning run (paper Sec. IV-B: 4 rounds, 5% random start, +5% per round)."""
@@ -105,9 +111,8 @@ class RunConfig:
             raise InputError(f"--pixels-per-region must be positive, got {self.pixels_per_region}")
         if self.superpixels < 1:
             raise InputError(f"--superpixels must be at least 1 per image, got {self.superpixels}")
-        for name in ("seed", "scene_seed"):
-            if not 0 <= getattr(self, name) < SEED_LIMIT:
-                raise InputError(f"--{name.replace('_', '-')} must be an integer in 0..{SEED_LIMIT - 1}, got {getattr(self, name)}")
+        check_seed(self.seed, "--seed")
+        check_seed(self.scene_seed, "--scene-seed")
         if self.output == Path("."):
             raise InputError("--output must name a run directory, not the current directory")
         if self.scene_frames is not None and self.scene_frames < 5:

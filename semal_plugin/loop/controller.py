@@ -292,7 +292,7 @@ class Loop:
         needs = self.strategy.needs | ({"centroids"} if void_aware else set())
         stats = score_pool(field, self.scene, self.regions, pool.labelled, needs, config.pixels_per_region, seed=config.seed + k)
         if void_aware:  # expected entropy of the pixels that will get a label (loop.void)
-            known = (self.oracle or PersonOracle(self.store.read_all(), self.regions)).void_share(pool)
+            known = (self.oracle or PersonOracle(self.store.read_all(self.scene.num_classes), self.regions)).void_share(pool)
             stats.entropy = stats.entropy * (1.0 - void_estimate(stats.centroids, pool.labelled, known))
         row["score_seconds"] = time.perf_counter() - t0
         t0 = time.perf_counter()

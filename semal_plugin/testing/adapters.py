@@ -107,11 +107,6 @@ def render_only_adapters() -> list[str]:
     return [n for n in sorted(available(ADAPTER_GROUP)) if (c := _loads(n)) is not None and not c.trainable]
 
 
-def exporters() -> list[str]:
-    """Installed trainable adapters that declare ExportsOnnx."""
-    return [n for n in sorted(available(ADAPTER_GROUP)) if (c := _loads(n)) is not None and c.trainable and issubclass(c, ExportsOnnx)]
-
-
 class AdapterSuite:
     """The checks that apply to one adapter; `run(check)` runs one, `run_all()` all of them.
 

@@ -43,7 +43,7 @@ def test_the_modules_import_one_another_without_a_cycle():
 
 
 def test_the_adapter_imports_without_importing_nerfstudio():
-    code = ("import sys; import semal_plugin.integrations.nerfstudio.field, semal_plugin.adapters.nerfstudio_field; "
+    code = ("import sys; import semal_plugin.integrations.nerfstudio.field; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'nerfstudio'))")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip() == "[]"
@@ -53,12 +53,11 @@ def test_the_first_paths_give_the_same_objects():
     from extras import extra
 
     extra("nerfstudio", "nerfstudio")
-    import semal_plugin.adapters.nerfstudio_field as old_field
     import semal_plugin.nerfstudio_plugin as old_plugin
     from semal_plugin.field import get_adapter
     from semal_plugin.integrations.nerfstudio import dataparser, field, loading, model
 
-    assert old_field.NerfstudioField is field.NerfstudioField is get_adapter("nerfstudio")
+    assert field.NerfstudioField is get_adapter("nerfstudio")
     assert old_plugin.semal_data is dataparser.semal_data and old_plugin.SemalDataParserConfig is dataparser.SemalDataParserConfig
     # A checkpoint written before the move names the model config by its first path.
     cfg = loading.ns_model_config(field.NerfstudioField.presets["tiny"])

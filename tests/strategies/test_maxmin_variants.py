@@ -51,18 +51,18 @@ def test_needs_follow_from_the_terms():
 
 
 @pytest.mark.parametrize(
-    "kwargs",
+    "kwargs, reason",
     [
-        dict(unary=None, distances=()),  # no term at all
-        dict(unary="entropy", distances=("spatial", "feature")),  # not in d_f, d_s order
-        dict(unary="entropy", distances=("feature", "feature")),
-        dict(unary="entropy", distances=("colour",)),
-        dict(unary="margin", distances=("feature",)),
-        dict(unary="entropy", distances=("feature",), scaling="minmax"),
+        (dict(unary=None, distances=()), "needs at least one term"),
+        (dict(unary="entropy", distances=("spatial", "feature")), "distances must be a subset"),  # not in d_f, d_s order
+        (dict(unary="entropy", distances=("feature", "feature")), "distances must be a subset"),
+        (dict(unary="entropy", distances=("colour",)), "distances must be a subset"),
+        (dict(unary="margin", distances=("feature",)), "unary must be one of"),
+        (dict(unary="entropy", distances=("feature",), scaling="minmax"), "scaling must be one of"),
     ],
 )
-def test_a_variant_that_is_no_combination_of_the_terms_is_refused(kwargs):
-    with pytest.raises(ValueError, match="bad"):
+def test_a_variant_that_is_no_combination_of_the_terms_is_refused(kwargs, reason):
+    with pytest.raises(ValueError, match=reason):
         MaxMinVariant("bad", "bad", **kwargs)
 
 

@@ -23,26 +23,10 @@ from semal_plugin.strategies.maxmin import (
     maxmin_terms,
 )
 from semal_plugin.strategies.viewal import ViewALStrategy
+from semal_plugin.testing.strategies import synthetic_pool
 
 
-def make_pool(n, rng, labelled_fraction=0.2, feature_dim=6, views=False):
-    labelled = rng.random(n) < labelled_fraction
-    pool = PoolStats(
-        frames=np.arange(n) // 10,
-        sizes=rng.integers(20, 100, n),
-        labelled=labelled,
-        entropy=rng.random(n) * np.log(5),
-        features=rng.standard_normal((n, feature_dim)).astype(np.float32),
-        centroids=(rng.random((n, 3)) * [5, 4, 3]).astype(np.float32),
-        # from its own generator: the draws of `rng` that tests make after make_pool stay as they were
-        class_probs=np.random.default_rng(n).dirichlet(np.full(5, 0.5), n).astype(np.float32),
-    )
-    if views:
-        ov = sp.random(n, n, density=0.05, random_state=int(rng.integers(1 << 30)), format="csr")
-        ov.setdiag(0)
-        ov.eliminate_zeros()
-        pool.views = ViewStats(rng.random(n), rng.random(n), ov.tocsr())
-    return pool
+make_pool = synthetic_pool  # the contract suite's pool: every PoolStats field filled from rng
 
 
 # --- brute-force references ------------------------------------------------------------------

@@ -12,7 +12,6 @@
 The modules import one another in that order only (field -> loading -> model, frame;
 dataparser -> frame). `model` and `dataparser` import nerfstudio when they are imported; the
 others only inside the functions that need it, so the adapter is listed, and says what to install,
-without nerfstudio. The old paths (semal_plugin.adapters.nerfstudio_field and
-semal_plugin.nerfstudio_plugin) re-export these names: installed entry points and the model
-configs stored in checkpoints and ns-train outputs name them.
+without nerfstudio. The first path semal_plugin.nerfstudio_plugin re-exports the dataparser and model classes: the
+model configs stored in checkpoints and ns-train outputs name them.
 """

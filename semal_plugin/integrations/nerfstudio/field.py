@@ -43,7 +43,7 @@ import torch
 from ...atomic import atomic_write_bytes
 from ...errors import InputError
 from ...field import FieldConfig, FieldModel, RenderOutput, TrainStats
-from ...field.base import check_bounds
+from ...field.base import check_bounds, fit_in_steps
 from ...field.checkpoint import config_from_dict
 from ...field.trainer import TrainingData, _progress
 from ...scene import Scene
@@ -238,10 +238,7 @@ class NerfstudioField(FieldModel):
         return TrainingData(scene, np.asarray(labels), self._device, grid=None, runs=1, rays_to_draw=0)
 
     def fit(self, scene: Scene, labels: np.ndarray, progress: bool = True) -> TrainStats:
-        t_start = time.perf_counter()
-        stats = self.train_steps(self.prepare_training(scene, labels), self.config.steps, progress)
-        stats.seconds = time.perf_counter() - t_start
-        return stats
+        return fit_in_steps(self, scene, labels, self.config.steps, progress)
 
     def train_steps(self, data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
         """`steps` steps of nerfstudio's forward, losses and callbacks (module docstring). A step's
@@ -316,7 +313,7 @@ class NerfstudioField(FieldModel):
             "step": self.step,
             "seed": self.seed,
             # Adam's moments, so that a loaded field trains on exactly (the rays' generator is seeded by the step)
-            "optimizer": None if self._optimizer is None else self._optimizer.state_dict(),
+            "optimizer": self._optimizer_state if self._optimizer is None else self._optimizer.state_dict(),
         }
         buf = io.BytesIO()
         torch.save(state, buf)
