@@ -149,7 +149,7 @@ def _check_stored_types(config: RunConfig, path: Path) -> None:
     for f in dataclasses.fields(config):
         default, v = f.default, getattr(config, f.name)
         want = {bool: (bool,), int: (int,), float: (int, float), str: (str,)}.get(type(default))
-        if want is None:
+        if want is None or (v is None and "None" in str(f.type)):  # no scalar default, or an optional option left unset
             continue
         if not isinstance(v, want) or (isinstance(v, bool) and type(default) is not bool):
             raise InputError(f"{path}: '{f.name}' must be {type(default).__name__}, got {json.dumps(v)}")
