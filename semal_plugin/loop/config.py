@@ -119,8 +119,9 @@ class RunConfig:
             raise InputError(f"--scene-frames must be at least 5 (one training and one test frame), got {self.scene_frames}")
         if self.scene_frames is not None and (self.data != "synthetic" or self.data_path is not None):
             raise InputError("--scene-frames applies to the built-in room (--data synthetic without --data-path)")
-        if self.scene_void and self.data != "synthetic":
-            raise InputError(f"--scene-void applies to the built-in room (--data synthetic), not {self.data}")
+        if self.scene_void and (self.data != "synthetic" or self.data_path is not None):
+            where = self.data if self.data != "synthetic" else f"a scene read from {self.data_path}"
+            raise InputError(f"--scene-void applies to the built-in room (--data synthetic without --data-path), not {where}")
         if self.classes is not None and self.data not in ("replica", "nerfstudio"):
             raise InputError(f"--classes applies to --data replica or nerfstudio, not {self.data}")
         if self.classes is not None and not Path(self.classes).is_file():
