@@ -142,16 +142,6 @@ def _config_value(name: str, value):
     return prepare
 
 
-def _metrics_rounds(n: int):
-    """The run as if it had stopped after n finished rounds (metrics.json keeps its first n rows)."""
-    def prepare(run: Path):
-        m = json.loads((run / "metrics.json").read_text())
-        m["rounds"] = m["rounds"][:n]
-        (run / "metrics.json").write_text(json.dumps(m))
-
-    return prepare
-
-
 def _truncate(name: str):
     return lambda run: (run / name).write_bytes((run / name).read_bytes()[:100])
 
@@ -456,8 +446,6 @@ CASES = [
     Case("resume-other-model-config", _on_run(lambda r: None, "run", "--resume", "RUN", "--model-config.steps", "3"), "--model-config.* contradicts"),
     Case("scene-void-on-a-scene-from-disk", lambda c: (c.base(c.tmp / "out", "--data", "synthetic", "--scene-void"), c.tmp / "out"),
          "--scene-void applies to the built-in room (--data synthetic without --data-path)"),
-    Case("resume-fewer-rounds-than-stored", _on_run(_metrics_rounds(1), "run", "--resume", "RUN", "--rounds", "1"),
-         "is a run of 2 rounds: --resume only adds rounds"),
     Case("resume-fewer-rounds", _on_run(lambda r: None, "run", "--resume", "RUN", "--rounds", "1"), "has 2 finished rounds"),
     Case("export-not-a-run", lambda c: ((c.tmp / "d").mkdir(), ["export", "--run", c.tmp / "d"])[1:] + (c.tmp / "d",), "not a run directory (no config.json)"),
     Case("export-round-missing", _on_run(lambda r: None, "export", "--run", "RUN", "--round", "7"), "rounds with a selection are 0"),

@@ -172,8 +172,6 @@ class Loop:
             finished = finished_rounds(rd.path)
             if config.rounds < finished:
                 raise InputError(f"{rd.path} has {finished} finished rounds; --rounds {config.rounds} would leave some out")
-            if config.rounds < stored.rounds:  # config.json would say the run is shorter than it was started as
-                raise InputError(f"{rd.path} is a run of {stored.rounds} rounds: --resume only adds rounds, got --rounds {config.rounds}")
         if config.allow_partial and config.oracle != "person":
             raise InputError("--allow-partial applies only to --oracle person runs (the ground truth labels every region)")
         self.config = config
