@@ -186,12 +186,14 @@ def _run_config(cmd) -> RunConfig:
 
 def given_fields(argv: list[str]) -> set[str]:
     """Names of the config fields set on the command line (`--no-progress` -> progress,
-    `--model-config.steps` -> model_config)."""
+    `--model-config.steps` -> model_config and model_config.steps)."""
     names = set()
     for token in argv:
         if token.startswith("--"):
-            name = token[2:].split("=")[0].split(".")[0].replace("-", "_")
-            names.add(name.removeprefix("no_"))
+            name = token[2:].split("=")[0].replace("-", "_").removeprefix("no_")
+            names.add(name.split(".")[0])
+            if name.startswith("model_config."):
+                names.add(name)
     return names
 
 
@@ -204,11 +206,18 @@ def resume_config(cmd: Run, given: set[str]) -> RunConfig:
     rd = RunDir(cmd.resume)
     rd.require()
     stored = rd.read_config()
+    options = {f.name for f in dataclasses.fields(RunConfig)} - {"model_config"}
     for name in sorted(given - {"resume", *RESUMABLE}):
-        if name in {f.name for f in dataclasses.fields(RunConfig)} and getattr(cmd, name) != getattr(stored, name):
-            flag = "--" + name.replace("_", "-") + (".*" if name == "model_config" else "")
+        if name.startswith("model_config."):  # one option of the model's config: named alone, not the whole config
+            option = name.removeprefix("model_config.")
+            now, was = getattr(cmd.model_config, option, None), getattr(stored.model_config, option, None)
+        elif name in options:
+            now, was = getattr(cmd, name), getattr(stored, name)
+        else:
+            continue
+        if now != was:
             raise InputError(
-                f"{flag} contradicts the run in {cmd.resume} (stored: {getattr(stored, name)}); with --resume only "
+                f"--{name.replace('_', '-')} contradicts the run in {cmd.resume} (stored: {was}); with --resume only "
                 "--rounds (more rounds), --device, --no-progress and --allow-partial may be given"
             )
     return resumed(
