@@ -139,8 +139,11 @@ class Loop:
     The files of a run and their order are in semal_plugin.loop.rundir.
     """
 
-    def __init__(self, config: RunConfig, resume: bool = False, console: Console | None = None):
+    def __init__(self, config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None):
         self.config, self.resume = config, resume
+        if stop_after is not None and stop_after < 1:
+            raise ValueError(f"stop_after must be at least 1 round, got {stop_after}")
+        self.stop_after = stop_after  # finish at most this many rounds now; config.rounds stays the run's target
         self.console = console or Console()
         self.field: FieldModel | None = None
         self.oracle = None  # GroundTruthOracle; PersonOracle of the round, once a round has begun
@@ -148,11 +151,12 @@ class Loop:
         self.checked = False  # --resume of a person's run: check_step_labelled let its step through
 
     def run(self) -> Path:
-        """Every step in turn; returns the run directory."""
+        """Every step in turn (the rounds up to `stop_after`, if given); returns the run directory."""
         self.open()
         self.write()
         self.replay()
-        for k in range(self.start, self.config.rounds):
+        end = self.config.rounds if self.stop_after is None else min(self.stop_after, self.config.rounds)
+        for k in range(self.start, end):
             if self.waits(k):
                 return self.rd.path
             self.round(k)
@@ -168,10 +172,13 @@ class Loop:
         if self.resume:
             stored = rd.read_config()
             self.stored_rounds = stored.rounds
-            config = resumed(stored, **{name: getattr(config, name) for name in RESUMABLE})
+            config = resumed(stored, output=config.output, **{name: getattr(config, name) for name in RESUMABLE})
             finished = finished_rounds(rd.path)
             if config.rounds < finished:
                 raise InputError(f"{rd.path} has {finished} finished rounds; --rounds {config.rounds} would leave some out")
+            if config.rounds < stored.rounds:  # resume only adds rounds (docs/architecture.md#run-directory)
+                raise InputError(f"{rd.path} was started with {stored.rounds} rounds and --resume only adds rounds: "
+                                 f"--rounds {config.rounds} would remove some, so leave --rounds out or pass {stored.rounds} or more")
         if config.allow_partial and config.oracle != "person":
             raise InputError("--allow-partial applies only to --oracle person runs (the ground truth labels every region)")
         self.config = config
@@ -211,7 +218,7 @@ class Loop:
         if not self.resume:
             rd.write_config(config)
             self.regions.save(rd.regions_path)
-        elif config.rounds != self.stored_rounds:
+        elif config.rounds > self.stored_rounds:  # open refused fewer: config.json never loses rounds
             rd.write_config(config)  # more rounds than stored: config.json says what the run now is
         self.metrics = rd.read_metrics() or {"dataset": dataset_summary(config, self.scene, self.regions), "rounds": []}
         # The pool of round k: the random initial set plus every earlier selection (rundir docstring).
@@ -302,9 +309,12 @@ class Loop:
         return chosen
 
 
-def run(config: RunConfig, resume: bool = False, console: Console | None = None) -> Path:
-    """Run (or resume) the active-learning loop; returns the run directory."""
-    return Loop(config, resume, console).run()
+def run(config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None) -> Path:
+    """Run (or resume) the active-learning loop; returns the run directory. `stop_after` returns
+    once that many rounds (round 0 included) have finished, each with its selection of the next
+    round made, while config.json keeps `config.rounds`: the Ray backend advances a run one round
+    per task this way (semal_plugin.experiments.ray_sweep), and a later resume goes on from there."""
+    return Loop(config, resume, console, stop_after).run()
 
 
 def rounds_table(metrics: dict) -> Table:

@@ -75,6 +75,34 @@ def test_fewer_rounds_than_finished_is_refused_before_anything_is_written(tiny_s
     assert {p: p.stat().st_mtime_ns for p in (tmp_path / "a").rglob("*")} == before
 
 
+def test_stop_after_finishes_some_rounds_and_config_json_keeps_every_round(tiny_scene_dir, tmp_path):
+    # How the Ray backend advances a run a round per task (experiments/ray_sweep.py): the stored
+    # rounds stay the run's target, so resume never has to lower them.
+    a = tmp_path / "a"
+    run(tiny(tiny_scene_dir, a, rounds=3), stop_after=2)
+    assert finished_rounds(a) == 2 and json.loads((a / "config.json").read_text())["rounds"] == 3
+    assert (a / "rounds" / "1" / "selected.npy").is_file()  # round 1 selected for round 2, as a 3-round run does
+
+    # Fewer rounds than stored, though not fewer than finished: refused, nothing written.
+    before = {p: p.stat().st_mtime_ns for p in a.rglob("*")}
+    with pytest.raises(InputError, match="was started with 3 rounds and --resume only adds rounds: --rounds 2 would remove some"):
+        run(tiny(tiny_scene_dir, a, rounds=2), resume=True)
+    assert {p: p.stat().st_mtime_ns for p in a.rglob("*")} == before
+
+    # Resumed, it goes on where it stopped and ends as a run that never stopped.
+    more = Recording(tiny(tiny_scene_dir, a, rounds=3), resume=True, console=Console(quiet=True))
+    more.run()
+    assert more.steps == ["open", "write", "replay", "round 2"]
+    run(tiny(tiny_scene_dir, tmp_path / "b", rounds=3))
+    ra, rb = (json.loads((tmp_path / d / "metrics.json").read_text())["rounds"] for d in "ab")
+    assert [r["labelled_regions"] for r in ra] == [r["labelled_regions"] for r in rb]
+    assert [r["miou"] for r in ra] == pytest.approx([r["miou"] for r in rb], abs=1e-9)
+    assert np.array_equal(np.load(a / "pool.npz")["round_of"], np.load(tmp_path / "b" / "pool.npz")["round_of"])
+    with pytest.raises(ValueError, match="stop_after must be at least 1"):
+        run(tiny(tiny_scene_dir, tmp_path / "c"), stop_after=0)
+    assert not (tmp_path / "c").exists()
+
+
 def test_resuming_changes_only_what_resumable_names():
     stored = RunConfig(model="hash_grid", strategy="maxmin", rounds=2, device="cuda", progress=True)
     back = resumed(stored, rounds=4, device="cpu", progress=False, allow_partial=True, output="elsewhere")
