@@ -17,14 +17,18 @@ def label_command(cmd, console: Console) -> None:
     if kind == "LabelServe":
         from .server import LabelServer
 
-        server = LabelServer(lab, cmd.host, cmd.port)
+        # the address at once, the scene loads behind it; without --round the page follows the run
+        server = LabelServer(lab, cmd.host, cmd.port, follow=cmd.round is None, lazy=True)
         console.print(f"{step_summary(lab)}; open {server.url} (Ctrl+C stops; every change is saved at once)", soft_wrap=True, markup=False)
         try:
             server.serve_forever()
         except KeyboardInterrupt:
+            lab = server.lab  # the step served last
             console.print(f"stopped; {step_summary(lab)}; go on with `semal-plugin run --resume {lab.run.path}`", soft_wrap=True, markup=False)
         finally:
             server.server_close()
+        if server.load_error is not None:  # serve_forever returned because the scene did not load
+            raise server.load_error
     elif kind == "LabelExport":
         from .transfer import export_step
 

@@ -1,17 +1,29 @@
 """`semal-plugin label`: a local web page for the regions of one labelling step, served by the
 standard library's ThreadingHTTPServer; the page (page/) is plain HTML and JavaScript.
 
-HTTP API (JSON; errors are HTTP 400 with {"error": one sentence}):
+HTTP API (JSON; errors are HTTP 400 with {"error": one sentence}, refused requests HTTP 403):
 
-    GET  /api/state                 run, step, image size, classes, frames, counts
+    GET  /api/state                 run, step, image size, classes, frames, counts, the command
+                                    that goes on once the step is labelled
     GET  /api/frame/<t>             {frame, name, regions, labels}: base64 little-endian int32
                                     region ids (-1 outside the step) and int16 labels (-2 not
                                     labelled, -1 void / skip, 0..C-1), row-major [H, W]
     GET  /api/frame/<t>/image.png   the training frame at the run's working size
     POST /api/label                 {frame, value, region} (one click) or {frame, value, pixels}
-                                    (a brush stroke: flat pixel indices y * W + x)
+                                    (a brush stroke: flat pixel indices y * W + x); optional
+                                    "step": refused unless it is the step served now
     POST /api/undo                  {edit}: an edit id a /api/label answer gave
     (both answer {edit, frame, labels, counts})
+
+Who may ask (docs/labelling.md#security): every request must name this machine in its Host
+header (an IP address, localhost or the machine's own name, at the server's port: a DNS-rebinding
+page names its own domain); a POST must carry the header X-Semal-Token with the token written into
+the page (<meta name="semal-token">, new at every start), and a POST whose Origin is not the page's
+own is refused. A page elsewhere can neither read the token nor pass the Origin check.
+
+The server follows the run directory: started without --round, it serves the newest step as soon
+as `run --resume` writes one (checked on every /api/state and write). The scene loads in the
+background when `lazy`: the address is printed at once and requests wait for the load.
 
 Every change is saved before the answer (semal_plugin.labelling.store): closing the tab or
 stopping the server loses nothing.
@@ -21,8 +33,11 @@ from __future__ import annotations
 
 import base64
 import errno
+import ipaddress
 import json
 import re
+import secrets
+import shlex
 import socket
 import threading
 from http import HTTPStatus
@@ -37,7 +52,12 @@ from .session import Labelling
 
 _PAGE = {"/": ("index.html", "text/html"), "/label.js": ("label.js", "text/javascript"), "/label.css": ("label.css", "text/css")}
 _FRAME = re.compile(r"/api/frame/(\d{1,9})(/image\.png)?")  # 9 digits: more than any frame count
+_TOKEN_SLOT = b"__SEMAL_TOKEN__"
 MAX_BODY = 64 << 20
+
+
+class Refused(Exception):
+    """A request from somewhere other than the page (HTTP 403, one sentence)."""
 
 
 def check_port(port: int) -> None:
@@ -49,12 +69,28 @@ def _b64(a: np.ndarray, dtype: str) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype=dtype).tobytes()).decode()
 
 
+def _split_host(value: str) -> tuple[str, str]:
+    """'name:port' or '[v6]:port' -> (name, port); no port -> (name, '')."""
+    m = re.fullmatch(r"\[([0-9A-Fa-f:.]+)\](?::(\d*))?|([^:\[\]]*)(?::(\d*))?", value.strip())
+    if not m:
+        return "", ""
+    return (m.group(1), m.group(2) or "") if m.group(1) is not None else (m.group(3), m.group(4) or "")
+
+
 class LabelServer(ThreadingHTTPServer):
     daemon_threads = True
 
-    def __init__(self, lab: Labelling, host: str = "127.0.0.1", port: int = 8765):
+    def __init__(self, lab: Labelling, host: str = "127.0.0.1", port: int = 8765, *, follow: bool = False, lazy: bool = False):
+        """`follow`: serve the newest step once `run --resume` writes one (the CLI without
+        --round); `lazy`: load the scene in the background after the port opens (load_error
+        then holds what went wrong, and the server shuts itself down)."""
         self.lab = lab
-        self.labeller = lab.labeller  # loads the scene and checks the step before the port opens
+        self.follow = follow
+        self.token = secrets.token_urlsafe(24)
+        self.load_error: InputError | None = None
+        self._ready = threading.Event()
+        self._switch = threading.Lock()
+        self._known_steps = len(lab.store.steps())
         self._images: dict[int, bytes] = {}
         check_port(port)
         if ":" in host:
@@ -64,21 +100,86 @@ class LabelServer(ThreadingHTTPServer):
         except OSError as e:
             what = "pass another --port (0 = any free port)" if e.errno == errno.EADDRINUSE else "pass another --host"
             raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}): {what}") from None
+        self._names = {"localhost"} | {n.lower() for n in (socket.gethostname(), socket.getfqdn()) if n}
         lab.store.remove_stale_temporaries()
+        if lazy:
+            threading.Thread(target=self._load, name="label-load", daemon=True).start()
+        else:
+            self._load()
+            if self.load_error is not None:
+                self.server_close()
+                raise self.load_error
+
+    def _load(self) -> None:
+        try:
+            self.lab.labeller  # the scene, the step's regions and frames
+        except InputError as e:
+            self.load_error = e
+            if threading.current_thread().name == "label-load":  # serve_forever returns; the CLI reports it
+                threading.Thread(target=self.shutdown, daemon=True).start()
+        finally:
+            self._ready.set()
 
     @property
     def url(self) -> str:
         host, port = self.server_address[:2]
         return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
 
+    @property
+    def labeller(self):
+        return self.current().labeller
+
+    def current(self) -> Labelling:
+        """The step served now: with `follow`, the newest once a step newer than those there at
+        the start appears (a step that fails to open is left for the next look)."""
+        self._ready.wait()
+        if self.load_error is not None:
+            raise self.load_error
+        if self.follow:
+            with self._switch:
+                steps = self.lab.store.steps()
+                if len(steps) > self._known_steps and steps[-1] != self.lab.step:
+                    try:
+                        lab = self.lab.at_step(steps[-1])
+                        lab.labeller
+                    except InputError:
+                        return self.lab
+                    self.lab, self._known_steps = lab, len(steps)
+        return self.lab
+
+    # who may ask
+    def check_host(self, value: str | None) -> None:
+        """Refused unless the Host header names this machine at the server's port."""
+        name, port = _split_host(value or "")
+        try:
+            ipaddress.ip_address(name)
+            is_ip = True
+        except ValueError:
+            is_ip = False
+        if not (is_ip or name.lower() in self._names) or port != str(self.server_address[1]):
+            raise Refused(f"refused: the request's Host header {value!r} does not name this machine at port {self.server_address[1]} "
+                          f"(open {self.url})")
+
+    def check_write(self, origin: str | None, host: str | None, token: str | None) -> None:
+        """Refused unless a POST comes from the page: the page's token, and its own Origin when
+        one is sent (browsers send it on every cross-origin POST)."""
+        if origin is not None and origin.lower() != f"http://{host}".lower():
+            raise Refused(f"refused: a write from another origin ({origin}); only the labelling page at {self.url} may change labels")
+        if not (token and secrets.compare_digest(token.encode(), self.token.encode())):
+            raise Refused(f"refused: a write without this server's page token (reload {self.url}: the server may have restarted)")
+
     # answers
     def state(self) -> dict:
-        lab, s = self.lab, self.labeller
+        lab = self.current()
+        s = lab.labeller
         w, h = lab.scene.image_size
         return {
             "run": str(lab.run.path),
             "step": lab.step,
             "steps": lab.store.steps(),
+            "rounds": lab.config.rounds,
+            "following": self.follow,
+            "resume": shlex.join(["semal-plugin", "run", "--resume", str(lab.run.path)]),
             "width": w,
             "height": h,
             "classes": lab.classes(),
@@ -87,23 +188,29 @@ class LabelServer(ThreadingHTTPServer):
         }
 
     def frame(self, t: int) -> dict:
-        t = self.labeller.check_frame(t)
+        lab = self.current()
+        t = lab.labeller.check_frame(t)
         return {
             "frame": t,
-            "name": self.lab.frame_names[t],
-            "regions": _b64(self.labeller.region_map(t), "<i4"),
-            "labels": _b64(self.lab.store.read(t), "<i2"),
+            "name": lab.frame_names[t],
+            "regions": _b64(lab.labeller.region_map(t), "<i4"),
+            "labels": _b64(lab.store.read(t), "<i2"),
         }
 
     def image_png(self, t: int) -> bytes:
-        t = self.labeller.check_frame(t)
+        lab = self.current()
+        t = lab.labeller.check_frame(t)
         if t not in self._images:
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(self.lab.image(t), cv2.COLOR_RGB2BGR))
+            ok, buf = cv2.imencode(".png", cv2.cvtColor(lab.image(t), cv2.COLOR_RGB2BGR))
             self._images[t] = buf.tobytes()
         return self._images[t]
 
     def change(self, path: str, body: dict) -> dict:
-        s = self.labeller
+        lab = self.current()
+        s = lab.labeller
+        if "step" in body and body["step"] != lab.step:
+            raise InputError(f"this change is for labelling step {body['step']!r}, but the run is at step {lab.step} now: "
+                             "reload the page (nothing was recorded)")
         if path == "/api/undo":
             edit, t = None, s.undo(body.get("edit"))
         elif "region" in body:
@@ -114,7 +221,7 @@ class LabelServer(ThreadingHTTPServer):
             t = body["frame"]
         else:
             raise InputError("a label request names a region (one click) or pixels (a brush stroke)")
-        return {"edit": edit, "frame": t, "labels": _b64(self.lab.store.read(t), "<i2"), "counts": s.counts()}
+        return {"edit": edit, "frame": t, "labels": _b64(lab.store.read(t), "<i2"), "counts": s.counts()}
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -129,6 +236,8 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Content-Type", ctype)
         self.send_header("Content-Length", str(len(data)))
         self.send_header("Cache-Control", "no-store")
+        self.send_header("X-Content-Type-Options", "nosniff")
+        self.send_header("X-Frame-Options", "DENY")  # no framing by another page (clickjacking)
         self.end_headers()
         self.wfile.write(data)
 
@@ -141,11 +250,27 @@ class _Handler(BaseHTTPRequestHandler):
         except InputError as e:
             self._json({"error": str(e)}, HTTPStatus.BAD_REQUEST)
 
+    def _allowed(self, write: bool) -> bool:
+        try:
+            self.server.check_host(self.headers.get("Host"))
+            if write:
+                self.server.check_write(self.headers.get("Origin"), self.headers.get("Host"), self.headers.get("X-Semal-Token"))
+        except Refused as e:
+            if write:
+                self.close_connection = True  # the body stays unread
+            self._json({"error": str(e)}, HTTPStatus.FORBIDDEN)
+            return False
+        return True
+
     def do_GET(self) -> None:
+        if not self._allowed(write=False):
+            return
         path = self.path.split("?")[0]
         if path in _PAGE:
             name, ctype = _PAGE[path]
             data = resources.files("semal_plugin.labelling").joinpath("page", name).read_bytes()
+            if name == "index.html":
+                data = data.replace(_TOKEN_SLOT, self.server.token.encode())
             return self._send(200, data, ctype + "; charset=utf-8")
         if path == "/api/state":
             return self._guard(lambda: self._json(self.server.state()))
@@ -159,7 +284,10 @@ class _Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:
         path = self.path.split("?")[0]
         if path not in ("/api/label", "/api/undo"):
+            self.close_connection = True
             return self._json({"error": f"no such action: {path}"}, HTTPStatus.NOT_FOUND)
+        if not self._allowed(write=True):
+            return
         length = self.headers.get("Content-Length") or "0"
         n = int(length) if length.isdigit() and len(length) <= 12 else -1
         if not 0 < n <= MAX_BODY:
@@ -176,9 +304,9 @@ class _Handler(BaseHTTPRequestHandler):
         self._guard(lambda: self._json(self.server.change(path, body)))
 
 
-def start_in_thread(lab: Labelling, host: str = "127.0.0.1", port: int = 0) -> tuple[LabelServer, threading.Thread]:
+def start_in_thread(lab: Labelling, host: str = "127.0.0.1", port: int = 0, **options) -> tuple[LabelServer, threading.Thread]:
     """A running server (tests and scripts): stop it with server.shutdown(); server.server_close()."""
-    server = LabelServer(lab, host, port)
+    server = LabelServer(lab, host, port, **options)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     return server, thread

@@ -45,11 +45,19 @@ class Labelling:
     def labeller(self) -> StepLabeller:
         return StepLabeller(self.store, self.step, self.scene.num_classes, self.frame_names)
 
-    def classes(self) -> list[dict]:
-        """index (the label), id (the scene's raw id), name, colour (semal_plugin.tools.export)."""
-        from ..tools.export import class_palette
+    def at_step(self, step: int) -> "Labelling":
+        """The same run at another labelling step, sharing the loaded scene (the server follows a
+        resumed run without loading it again)."""
+        other = Labelling(self.run, self.config, self.regions, self.store, step)
+        for name in ("scene", "frame_names"):
+            if name in self.__dict__:
+                other.__dict__[name] = self.__dict__[name]
+        return other
 
-        palette = class_palette(self.scene.num_classes)
+    def classes(self) -> list[dict]:
+        """index (the label), id (the scene's raw id), name, colour (page_palette: the page's
+        own, farther apart than the export's)."""
+        palette = page_palette(self.scene.num_classes)
         return [
             {"index": i, "id": int(cid), "name": name, "colour": [int(c) for c in palette[i]]}
             for i, (cid, name) in enumerate(zip(self.scene.class_ids, self.scene.class_names))
@@ -58,6 +66,37 @@ class Labelling:
     def image(self, t: int) -> np.ndarray:
         """[H, W, 3] uint8 RGB of training frame t at the working size."""
         return self.scene.images[int(self.scene.train_ids[t])]
+
+
+# What the page must not be confused with: its outline of unlabelled regions (the export's
+# HIGHLIGHT magenta), void / skip's dark grey, and the white of its cursor and flash.
+_RESERVED = np.array([[255, 0, 255], [40, 40, 40], [255, 255, 255]], np.uint8)
+
+
+@functools.lru_cache(maxsize=8)
+def page_palette(num_classes: int) -> np.ndarray:
+    """[C, 3] uint8 class colours for the labelling page, as far apart as a greedy choice makes
+    them: each next colour is the one of a 16-level RGB grid farthest (CIELAB, CIE76) from those
+    taken and from _RESERVED, Glasbey et al.'s "Colour displays for categorical images" (2007)
+    method. The same C always gives the same colours (docs/labelling.md#the-labelling-page)."""
+    import cv2
+
+    levels = np.linspace(0, 255, 16).round().astype(np.uint8)
+    grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), -1).reshape(-1, 3)
+
+    def lab(rgb: np.ndarray) -> np.ndarray:
+        return cv2.cvtColor(rgb.reshape(1, -1, 3).astype(np.float32) / 255, cv2.COLOR_RGB2LAB)[0]
+
+    cand = lab(grid)
+    nearest = np.full(len(grid), np.inf)
+    for c in lab(_RESERVED):
+        nearest = np.minimum(nearest, np.linalg.norm(cand - c, axis=1))
+    chosen = []
+    for _ in range(num_classes):
+        i = int(np.argmax(nearest))
+        chosen.append(i)
+        nearest = np.minimum(nearest, np.linalg.norm(cand - cand[i], axis=1))
+    return grid[chosen] if chosen else np.zeros((0, 3), np.uint8)
 
 
 def open_labelling(path: Path, step: int | None = None) -> Labelling:
@@ -93,8 +132,12 @@ def open_labelling(path: Path, step: int | None = None) -> Labelling:
 
 
 def step_summary(lab: Labelling) -> str:
-    c = lab.labeller.counts()
-    return f"labelling step {lab.step} of {lab.run.path}: {c['labelled']} of {c['total']} regions labelled on {len(lab.labeller.frames)} frames"
+    """One line on the step from the label files and regions alone (no scene: the server prints
+    it at once, before the scene has loaded)."""
+    ids = lab.store.step_regions(lab.step)
+    done = len(ids) - len(lab.store.unlabelled(lab.step))
+    frames = len(np.unique(lab.regions.frames[ids]))
+    return f"labelling step {lab.step} of {lab.run.path}: {done} of {len(ids)} regions labelled on {frames} frames"
 
 
 def frame_index(lab: Labelling) -> dict[str, int]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -39,8 +40,16 @@ def get(url: str, path: str):
     return json.loads(urllib.request.urlopen(url + path, timeout=30).read())
 
 
-def post(url: str, path: str, body: dict) -> tuple[int, dict]:
-    req = urllib.request.Request(url + path, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
+def page_token(url: str) -> str:
+    """The write token the server put into its page (semal_plugin/labelling/server.py)."""
+    html = urllib.request.urlopen(url, timeout=30).read().decode()
+    return re.search(r'<meta name="semal-token" content="([^"]+)">', html).group(1)
+
+
+def post(url: str, path: str, body: dict, token: str | None = None) -> tuple[int, dict]:
+    """A write as the page makes it (its token, read from the page unless given)."""
+    headers = {"Content-Type": "application/json", "X-Semal-Token": token or page_token(url)}
+    req = urllib.request.Request(url + path, data=json.dumps(body).encode(), headers=headers)
     try:
         with urllib.request.urlopen(req, timeout=30) as r:
             return r.status, json.loads(r.read())

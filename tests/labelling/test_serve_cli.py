@@ -46,3 +46,25 @@ def test_killing_the_server_loses_nothing(run_copy):
     finally:
         proc.kill()
         proc.wait()
+
+
+def test_the_address_comes_before_the_scene_loads(run_copy, tiny_scene_dir, tmp_path):
+    """The scene loads behind the printed address: a scene that is gone by then is reported after
+    the address, as one sentence with exit status 2."""
+    import json
+    import shutil
+
+    scene = tmp_path / "scene"
+    shutil.copytree(tiny_scene_dir, scene)
+    config = json.loads((run_copy / "config.json").read_text())
+    (run_copy / "config.json").write_text(json.dumps(config | {"data_path": str(scene)}))
+    shutil.rmtree(scene / "Sequence_1" / "rgb")
+    proc, url, line = _start(run_copy)
+    try:
+        rest, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 2, rest
+    assert "0 of" in line and "regions labelled" in line  # counted from the label files, before the scene
+    assert len(rest.strip().splitlines()) == 1 and "Traceback" not in rest, rest
+    assert str(scene) in rest, rest  # the sentence names the scene

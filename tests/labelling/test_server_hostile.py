@@ -1,5 +1,6 @@
 """The label server under requests no page sends: each is answered with an error, the connection
-and the server stay usable, and nothing is recorded."""
+and the server stay usable, and nothing is recorded. Writes from anywhere but the page (another
+origin, another Host, no token) are refused (docs/labelling.md#security)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import http.client
 import json
 
 import pytest
-from person import get, post
+from person import get, page_token, post
 
 from semal_plugin.errors import InputError
 from semal_plugin.labelling.server import LabelServer, start_in_thread
@@ -23,11 +24,16 @@ def served(run_copy):
     server.server_close()
 
 
-def _raw(server, method: str, path: str, body: bytes = b"", headers: dict | None = None):
+def _raw(server, method: str, path: str, body: bytes = b"", headers: dict | None = None, token: bool = True):
+    """One real HTTP request; Host as http.client sends it unless `headers` names one; the page's
+    token on POSTs unless `token` is False."""
     host, port = server.server_address[:2]
     conn = http.client.HTTPConnection(host, port, timeout=30)
-    conn.putrequest(method, path)
-    for k, v in (headers or {}).items():
+    headers = dict(headers or {})
+    conn.putrequest(method, path, skip_host="Host" in headers)
+    if token and method == "POST":
+        headers.setdefault("X-Semal-Token", page_token(server.url))
+    for k, v in headers.items():
         conn.putheader(k, v)
     conn.endheaders(body)
     r = conn.getresponse()
@@ -75,3 +81,60 @@ def test_stale_temporary_files_are_removed_at_start(run_copy):
     server.shutdown()
     server.server_close()
     assert not stale.exists() and kept.read_text() == "mine"
+
+
+def _labels(lab) -> dict:
+    return {p.name: p.read_bytes() for p in sorted(lab.store.dir.glob("frame_*.npy"))} if lab.store.dir.is_dir() else {}
+
+
+def _click(lab) -> tuple[bytes, int, int]:
+    """A valid click on the step's first region, as the page would send it."""
+    region = int(lab.labeller.region_ids[0])
+    t = int(lab.regions.frames[region])
+    return json.dumps({"frame": t, "region": region, "value": 3, "step": 0}).encode(), t, region
+
+
+@pytest.mark.parametrize("name, headers, token", [
+    ("foreign Origin", {"Origin": "http://evil.example"}, True),
+    ("foreign Origin, same port", {"Origin": "http://evil.example:{port}"}, True),
+    ("opaque Origin", {"Origin": "null"}, True),
+    ("foreign Host (DNS rebinding)", {"Host": "evil.example:{port}", "Origin": "http://evil.example:{port}"}, True),
+    ("foreign Host, no Origin", {"Host": "evil.example:{port}"}, True),
+    ("Host at another port", {"Host": "127.0.0.1:1"}, True),
+    ("no token", {}, False),
+    ("wrong token", {"X-Semal-Token": "guess"}, False),
+])
+def test_a_write_from_anywhere_but_the_page_is_refused_and_changes_nothing(served, name, headers, token):
+    lab, server = served
+    port = server.server_address[1]
+    headers = {k: v.format(port=port) for k, v in headers.items()}
+    body, t, region = _click(lab)
+    before = _labels(lab)
+    status, answer = _raw(server, "POST", "/api/label", body, headers | {"Content-Length": str(len(body))}, token=token)
+    assert status == 403 and answer["error"].startswith("refused:"), (name, answer)
+    assert _labels(lab) == before
+    assert get(server.url, "api/state")["counts"]["labelled"] == 0
+    # the same click from the page (its Origin, its Host, its token) is recorded
+    same = {"Origin": f"http://127.0.0.1:{port}", "Content-Length": str(len(body))}
+    assert _raw(server, "POST", "/api/label", body, same)[0] == 200
+    assert (lab.store.read(t)[lab.regions.maps[t] == region] == 3).all()
+
+
+def test_a_page_asked_for_under_a_foreign_host_is_refused_without_the_token(served):
+    lab, server = served
+    port = server.server_address[1]
+    for path in ("/", "/api/state", f"/api/frame/{lab.labeller.frames[0]}"):
+        status, answer = _raw(server, "GET", path, headers={"Host": f"evil.example:{port}"})
+        assert status == 403 and "does not name this machine" in answer["error"]
+        assert server.token not in json.dumps(answer)
+    assert get(server.url, "api/state")["step"] == 0  # the server's own address still answers
+    for host in (f"localhost:{port}", f"[::1]:{port}"):
+        assert server.check_host(host) is None
+
+
+def test_a_write_for_another_step_is_refused(served):
+    lab, server = served
+    body, t, region = _click(lab)
+    code, answer = post(server.url, "api/label", json.loads(body) | {"step": 1})
+    assert code == 400 and "reload the page" in answer["error"]
+    assert _labels(lab) == {}
