@@ -174,6 +174,37 @@ def _compare(*extra):
                          "--rounds", "2", "--superpixels", "20", "--output", ctx.tmp / "sweep", "--no-progress", *extra], ctx.tmp / "sweep")
 
 
+def _compare_on_run(target: str, *extra):
+    """`compare --output` at a copy of the finished run, or at a path in it (`target`: RUN/...)."""
+    def make(ctx: Ctx):
+        run = ctx.run_copy()
+        args, _ = _compare("--strategies", "random", *extra)(ctx)
+        args[args.index("--output") + 1] = Path(target.replace("RUN", str(run)))
+        return args, run
+
+    return make
+
+
+def _compare_over_run(prepare, *extra, steps: int = 5):
+    """`compare` into a sweep whose run of random, seed 0 is a copy of the finished run, after
+    `prepare(run_dir)`; the sweep's config is otherwise that run's (5 steps; 32 pixels per region, as `run`)."""
+    def make(ctx: Ctx):
+        sweep = ctx.tmp / "sweep"
+        shutil.copytree(ctx.run, sweep / "runs" / "superpixel-random-seed0")
+        prepare(sweep / "runs" / "superpixel-random-seed0")
+        args, _ = _compare("--strategies", "random", "--seeds", "0", "--pixels-per-region", "32", "--model-config.steps", steps, *extra)(ctx)
+        return args, sweep
+
+    return make
+
+
+def _stopped_after_round0(run: Path):
+    """The finished 2-round run as it was when it stopped after round 0."""
+    m = json.loads((run / "metrics.json").read_text())
+    (run / "metrics.json").write_text(json.dumps(m | {"rounds": m["rounds"][:1]}))
+    shutil.rmtree(run / "rounds" / "1")
+
+
 def _write(path: str, text: str):
     return lambda run: (run / path).write_text(text)
 
@@ -447,6 +478,8 @@ CASES = [
     Case("scene-void-on-a-scene-from-disk", lambda c: (c.base(c.tmp / "out", "--data", "synthetic", "--scene-void"), c.tmp / "out"),
          "--scene-void applies to the built-in room (--data synthetic without --data-path)"),
     Case("resume-fewer-rounds", _on_run(lambda r: None, "run", "--resume", "RUN", "--rounds", "1"), "has 2 finished rounds"),
+    Case("resume-fewer-rounds-than-stored", _on_run(_stopped_after_round0, "run", "--resume", "RUN", "--rounds", "1"),
+         "was started with 2 rounds and --resume only adds rounds: --rounds 1 would remove some"),
     Case("export-not-a-run", lambda c: ((c.tmp / "d").mkdir(), ["export", "--run", c.tmp / "d"])[1:] + (c.tmp / "d",), "not a run directory (no config.json)"),
     Case("export-round-missing", _on_run(lambda r: None, "export", "--run", "RUN", "--round", "7"), "rounds with a selection are 0"),
     # sweeps: every name and value checked before anything is trained or written
@@ -471,6 +504,15 @@ CASES = [
     Case("compare-seed-negative", _compare("--strategies", "random", "--seeds", "-1"), "--seeds must be an integer in 0..4294967295"),
     Case("compare-seed-beyond-64-bits", _compare("--strategies", "random", "--seeds", "18446744073709551616"), "--seeds must be an integer in 0.."),
     Case("compare-address-without-ray", _compare("--strategies", "random", "--address", "auto"), "--address names a Ray cluster"),
+    Case("compare-output-a-run", _compare_on_run("RUN"), "holds a run (config.json), not a sweep"),
+    Case("compare-output-inside-a-run", _compare_on_run("RUN/rounds"), "lies inside the run"),
+    Case("compare-output-a-file", _compare_on_run("RUN/config.json"), "config.json: is a file, not a sweep directory"),
+    Case("compare-over-a-run-of-other-steps", _compare_over_run(lambda r: None, steps=7),
+         "superpixel-random-seed0/config.json: model_config.steps is 5, this sweep asks for 7; use another --output"),
+    Case("compare-over-a-run-of-more-rounds", _compare_over_run(_config_value("rounds", 3)),
+         "superpixel-random-seed0/config.json: rounds is 3, this sweep asks for 2; a sweep adds rounds to its runs but never removes them"),
+    Case("compare-ray-over-a-run-of-other-steps", _compare_over_run(lambda r: None, "--backend", "ray", steps=7),
+         "model_config.steps is 5, this sweep asks for 7", extra="ray"),
     Case("compare-cpus-per-run-0", _compare("--strategies", "random", "--backend", "ray", "--cpus-per-run", "0"), "--cpus-per-run must be positive"),
     # a person in the loop: runs, the labelling page and label PNGs from other tools
     Case("person-resume-unlabelled", _on_person(lambda r: None, "run", "--resume", "RUN"), "regions of labelling step 0 are not labelled yet"),
@@ -484,6 +526,11 @@ CASES = [
     Case("label-not-a-run", lambda c: ((c.tmp / "d").mkdir(), ["label", "--run", c.tmp / "d"])[1:] + (c.tmp / "d",), "not a run directory (no config.json)"),
     Case("label-every-step-labelled", _on_person(_label_all, "label", "--run", "RUN"), "is at no labelling step"),
     Case("label-step-missing", _on_person(lambda r: None, "label", "--run", "RUN", "--round", "5"), "there is no labelling step 5"),
+    # --host opens the page beyond this machine only where it names one of its addresses (docs/labelling.md#security)
+    Case("label-host-not-this-machine", _on_person(lambda r: None, "label", "--run", "RUN", "--host", "192.0.2.1", "--port", "0"),
+         "cannot serve on 192.0.2.1:0"),
+    Case("label-host-unknown-name", _on_person(lambda r: None, "label", "--run", "RUN", "--host", "not-a-host.invalid", "--port", "0"),
+         "pass another --host"),
     Case("label-export-to-a-file", _on_person(lambda r: (r / "f").write_text("x"), "label", "export", "--run", "RUN", "--output", "RUN/f"),
          "is a file, not a folder"),
     Case("label-export-over-users-files", _on_person(_users_folder, "label", "export", "--run", "RUN", "--output", "RUN/mine"),

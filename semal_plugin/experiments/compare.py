@@ -2,15 +2,18 @@
 
 Each run is an independent, picklable RunConfig handed to an executor: in-process, a local process
 pool (`workers > 1`), or a Ray cluster (`backend="ray"`, semal_plugin.experiments.ray_sweep).
-Finished runs are reused; unfinished ones resume. Runs of one seed and granularity share
-the round-0 pool by construction (it depends only on the seed); the first finished round 0 of a
-seed is also reused by the others (same pool, same training seed: the same field).
+Finished runs are reused and unfinished ones resume, each only if its stored config is the one the
+sweep would run (check_reusable: more rounds may be asked, nothing else may differ). Runs of one
+seed and granularity share the round-0 pool by construction (it depends only on the seed); the
+first finished round 0 of a seed is also reused by the others (same pool, same training seed: the
+same field).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import json
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -20,7 +23,7 @@ from typing import Literal
 from ..atomic import atomic_write_json
 from ..errors import InputError
 from ..loop.config import Granularity, RunConfig, check_seed
-from ..loop.controller import finished_rounds, run
+from ..loop.controller import RESUMABLE, check_output, finished_rounds, run
 from ..loop.rundir import RunDir
 from ..strategies.base import get_strategy
 
@@ -89,6 +92,73 @@ def sweep_specs(base: RunConfig, strategies: list[str], seeds: list[int], granul
     ]
 
 
+def check_sweep_output(out: Path) -> None:
+    """`compare --output` names a sweep directory, not a file, a run or a folder inside a run (a run
+    holds config.json and regions.npz, loop.rundir); checked before anything is written."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--output {out}: is a file, not a sweep directory")
+    if (out / "config.json").is_file():
+        raise InputError(f"--output {out} holds a run (config.json), not a sweep: compare writes runs/ and its report "
+                         "there, so choose another --output")
+    for d in out.absolute().parents:
+        if (d / "config.json").is_file() and (d / "regions.npz").is_file():
+            raise InputError(f"--output {out} lies inside the run {d}: compare writes runs/ and its report there, "
+                             "so choose another --output")
+
+
+# What a sweep may find changed in a run it reuses: what resuming may change (more rounds, device,
+# progress, allow_partial) and where the run lies; anything else makes it another run.
+REUSABLE = (*RESUMABLE, "output")
+PATHS = ("data_path", "classes")  # equal when they name one file, however spelled
+
+
+def _plain(config: RunConfig) -> dict:
+    return json.loads(json.dumps(config.to_json(), default=str))
+
+
+def _differences(stored, wanted, prefix: str = "") -> list[tuple[str, object, object]]:
+    """(field, stored value, wanted value) for every field that differs, model_config's one by one."""
+    if isinstance(stored, dict) and isinstance(wanted, dict):
+        out = []
+        for k in [*wanted, *(k for k in stored if k not in wanted)]:
+            out += _differences(stored.get(k), wanted.get(k), f"{prefix}{k}.")
+        return out
+    name = prefix.removesuffix(".")
+    if name in PATHS and stored is not None and wanted is not None and Path(stored).resolve() == Path(wanted).resolve():
+        return []
+    return [] if stored == wanted else [(name, stored, wanted)]
+
+
+def check_reusable(spec: RunConfig) -> None:
+    """A sweep reuses or resumes the run at spec.output only if that run is the one it would start:
+    its stored config differs from `spec` at most in REUSABLE, and in rounds only by having fewer
+    (a sweep adds rounds, never removes them; docs/architecture.md#run-directory). Else one
+    InputError naming the file and the field, before anything is trained or written."""
+    rd = RunDir(spec.output)
+    if rd.path.exists() and not rd.path.is_dir():
+        check_output(rd, resume=False)  # names the file where the run would go
+    if not rd.config_path.exists():  # a new run (or one share_round0 began to copy: it copies again)
+        return
+    stored, path = rd.read_config(), rd.config_path
+    if stored.rounds > spec.rounds:
+        raise InputError(f"{path}: rounds is {stored.rounds}, this sweep asks for {spec.rounds}; a sweep adds rounds to its "
+                         f"runs but never removes them, so pass --rounds {stored.rounds} or more, or use another --output")
+    a, b = _plain(stored), _plain(spec)
+    diff = _differences({k: v for k, v in a.items() if k not in REUSABLE}, {k: v for k, v in b.items() if k not in REUSABLE})
+    if diff:
+        name, was, now = diff[0]
+        more = f" (and {len(diff) - 1} more fields differ)" if len(diff) > 1 else ""
+        raise InputError(f"{path}: {name} is {json.dumps(was)}, this sweep asks for {json.dumps(now)}{more}; "
+                         "use another --output")
+
+
+def check_runs(specs: list[RunConfig]) -> None:
+    """check_reusable for every run of the sweep, before any of them trains."""
+    for spec in specs:
+        check_reusable(spec.resolved())
+
+
 def run_is_finished(config: RunConfig) -> bool:
     return finished_rounds(config.output) >= config.rounds
 
@@ -123,6 +193,7 @@ def _run_one(config: RunConfig) -> Path:
 
 def run_sweep(specs: list[RunConfig], workers: int = 1) -> list[Path]:
     specs = [s.resolved() for s in specs]
+    check_runs(specs)
     if workers <= 1:
         done = []
         for spec in specs:
@@ -141,7 +212,9 @@ def compare(sweep: SweepConfig, console) -> dict:
 
     sweep.validate()
     out = Path(sweep.output)
+    check_sweep_output(out)
     specs = sweep_specs(sweep.base().resolved(), list(sweep.strategies), list(sweep.seeds), list(sweep.granularities), out)
+    check_runs(specs)  # both backends: a stored run that is not this sweep's is refused before any trains
     if sweep.backend == "ray":
         from .ray_sweep import run_sweep_ray
 

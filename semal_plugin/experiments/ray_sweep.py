@@ -57,7 +57,9 @@ def unpack_run(data: bytes, path: Path) -> None:
 
 
 def _round0(spec: RunConfig, threads: int) -> bytes:
-    """Round 0 of `spec`'s seed: the field on the random initial pool (no selection yet)."""
+    """Round 0 of `spec`'s seed: the field on the random initial pool (no selection yet: the
+    strategy is each run's own). Its directory is a donor that share_round0 copies files from, never
+    a run of the sweep (share_round0 writes the sweep run's own config), so its 1 round is stored nowhere."""
     import torch
 
     from ..loop.controller import run
@@ -71,7 +73,9 @@ def _round0(spec: RunConfig, threads: int) -> bytes:
 
 def _advance(spec: RunConfig, state: bytes | None, round0: bytes | None, rounds: int, threads: int) -> bytes:
     """`spec`'s run after `rounds` rounds, from its packed state (or, for its first task, from its
-    seed's round 0)."""
+    seed's round 0). The run keeps `spec.rounds` as its rounds and stops after `rounds` of them
+    (controller.run's stop_after): its config.json is the sweep's from the first task on, and a
+    resume never meets a run stored with fewer rounds than it asks (docs/architecture.md#run-directory)."""
     import torch
 
     from ..loop.controller import run
@@ -87,7 +91,7 @@ def _advance(spec: RunConfig, state: bytes | None, round0: bytes | None, rounds:
             donor = dataclasses.replace(spec, output=Path(tmp) / "round0")
             unpack_run(round0, donor.output)
             share_round0(donor, target)
-        run(dataclasses.replace(target, rounds=rounds), resume=True)
+        run(target, resume=True, stop_after=rounds)
         return pack_run(out)
 
 
@@ -107,7 +111,9 @@ def run_sweep_ray(specs: list[RunConfig], address: str | None, cpus_per_run: flo
     from rich.progress import Progress
 
     from ..loop.controller import finished_rounds
+    from .compare import check_runs
 
+    check_runs(specs)  # a stored run whose config is not this sweep's is refused, as the local backend does
     connect(address)
     options = dict(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=3)
     round0_task = ray.remote(**options)(_round0)

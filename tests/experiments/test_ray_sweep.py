@@ -1,11 +1,14 @@
 """`compare --backend ray` on a real local Ray instance: the same report as the local backend, a
-worker killed mid-run does not lose the sweep, a failing run is reported by name."""
+worker killed mid-run does not lose the sweep, a failing run is reported by name, a stored run of
+another config is refused, and a task keeps the sweep's rounds in config.json."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -14,8 +17,10 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from semal_plugin.experiments.compare import SweepConfig, compare
-from semal_plugin.experiments.ray_sweep import SweepFailed, pack_run, unpack_run
+from semal_plugin.errors import InputError
+from semal_plugin.experiments.compare import SweepConfig, compare, sweep_specs
+from semal_plugin.experiments.ray_sweep import SweepFailed, _advance, _round0, pack_run, run_sweep_ray, unpack_run
+from semal_plugin.loop.controller import finished_rounds
 
 from extras import extra
 
@@ -34,7 +39,6 @@ def sweep(scene: Path, out: Path, backend: str, strategies=("random", "coreset")
     from semal_plugin.field import get_adapter
 
     tiny = get_adapter("hash_grid").preset("tiny")
-    import dataclasses
 
     return SweepConfig(model="hash_grid", preset="tiny", model_config=dataclasses.replace(tiny, steps=20), data="replica",
                        data_path=scene, superpixels=20, rounds=3, strategies=list(strategies), seeds=[0], output=out,
@@ -121,3 +125,34 @@ def test_a_failing_run_is_reported_by_name_while_the_others_finish(tiny_scene_di
     assert list(e.value.failures) == [broken] and "field" in e.value.failures[broken]
     rounds = json.loads((out / "runs" / "superpixel-random-seed0" / "metrics.json").read_text())["rounds"]
     assert len(rounds) == 3
+
+
+def specs(config: SweepConfig):
+    return [s.resolved() for s in sweep_specs(config.base().resolved(), config.strategies, config.seeds, config.granularities, config.output)]
+
+
+def test_a_task_stores_the_sweeps_rounds_from_the_first_round_on(tiny_scene_dir, tmp_path):
+    # The tasks themselves, called here without Ray: each advances the run by a round, and the
+    # run's config.json holds the sweep's 3 rounds throughout (a resume never lowers them).
+    (spec,) = specs(sweep(tiny_scene_dir, tmp_path / "sweep", "ray", strategies=["coreset"]))
+    state = _advance(spec, None, _round0(spec, 1), 2, 1)
+    run = tmp_path / "run"
+    unpack_run(state, run)
+    assert finished_rounds(run) == 2 and json.loads((run / "config.json").read_text())["rounds"] == 3
+    assert (run / "rounds" / "1" / "selected.npy").is_file()
+    unpack_run(_advance(spec, state, None, 3, 1), run)
+    assert finished_rounds(run) == 3 and json.loads((run / "config.json").read_text())["rounds"] == 3
+
+
+def test_the_ray_backend_refuses_a_stored_run_of_another_config(tiny_scene_dir, tmp_path, local_report):
+    import shutil
+
+    out = tmp_path / "sweep"
+    shutil.copytree(local_report, out)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    changed = sweep(tiny_scene_dir, out, "ray")
+    changed.model_config = dataclasses.replace(changed.model_config, steps=21)
+    stored = out / "runs" / "superpixel-random-seed0" / "config.json"
+    with pytest.raises(InputError, match="^" + re.escape(f"{stored}: model_config.steps is 20, this sweep asks for 21; use another --output")):
+        run_sweep_ray(specs(changed), None, 1.0, 0.0)
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
