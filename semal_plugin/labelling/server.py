@@ -14,6 +14,8 @@ HTTP API (JSON; errors are HTTP 400 with {"error": one sentence}, refused reques
                                     "step": refused unless it is the step served now
     POST /api/undo                  {edit}: an edit id a /api/label answer gave
     (both answer {edit, frame, labels, counts})
+    POST /api/next-round            {step}: `run --resume` of the run in the background, once step
+                                    (the newest) is labelled; /api/state's "round" tells its phase
 
 Who may ask (docs/labelling.md#security): every request must name this machine in its Host
 header (an IP address, localhost or the machine's own name, at the server's port: a DNS-rebinding
@@ -77,6 +79,42 @@ def _split_host(value: str) -> tuple[str, str]:
     return (m.group(1), m.group(2) or "") if m.group(1) is not None else (m.group(3), m.group(4) or "")
 
 
+class RoundRunner:
+    """The page's "next round": session.next_round in a background thread, one at a time."""
+
+    def __init__(self, path):
+        self.path = path
+        self.running, self.phase, self.error, self.step, self.finished = False, None, None, None, False
+        self._lock = threading.Lock()
+
+    def start(self, step: int) -> None:
+        with self._lock:
+            if self.running:
+                raise InputError("a round is running already: its progress shows on the page")
+            self.running, self.phase, self.error, self.step, self.finished = True, "starting", None, step, False
+        threading.Thread(target=self._run, name="next-round", daemon=True).start()
+
+    def _report(self, phase: str) -> None:
+        self.phase = phase
+
+    def _run(self) -> None:
+        from .session import next_round
+
+        try:
+            next_round(self.path, self._report)
+            self.phase, self.finished = "done", True
+        except InputError as e:
+            self.error = str(e)
+        except Exception as e:  # shown on the page; the server goes on serving
+            self.error = f"the round stopped: {type(e).__name__}: {e}"
+        finally:
+            self.running = False
+
+    def state(self) -> dict:
+        """running, phase, error, finished, and step: the labelling step the round was started for."""
+        return {"running": self.running, "phase": self.phase, "error": self.error, "finished": self.finished, "step": self.step}
+
+
 class LabelServer(ThreadingHTTPServer):
     daemon_threads = True
 
@@ -92,6 +130,7 @@ class LabelServer(ThreadingHTTPServer):
         self._switch = threading.Lock()
         self._known_steps = len(lab.store.steps())
         self._images: dict[int, bytes] = {}
+        self.runner = RoundRunner(lab.run.path)
         check_port(port)
         if ":" in host:
             self.address_family = socket.AF_INET6
@@ -185,6 +224,7 @@ class LabelServer(ThreadingHTTPServer):
             "classes": lab.classes(),
             "frames": [{"frame": t, "name": lab.frame_names[t]} for t in s.frames],
             "counts": s.counts(),
+            "round": self.runner.state(),
         }
 
     def frame(self, t: int) -> dict:
@@ -211,6 +251,19 @@ class LabelServer(ThreadingHTTPServer):
         if "step" in body and body["step"] != lab.step:
             raise InputError(f"this change is for labelling step {body['step']!r}, but the run is at step {lab.step} now: "
                              "reload the page (nothing was recorded)")
+        if self.runner.running:  # the round reads the labels: they stay as they are until it is done
+            raise InputError("a round is training on these labels: changes wait until the page shows the next step (nothing was recorded)")
+        if path == "/api/next-round":
+            if not self.follow:
+                raise InputError(f"this server was started with --round {lab.step}: go on with `semal-plugin run --resume {lab.run.path}`")
+            waiting = len(lab.store.unlabelled(lab.step))
+            if waiting:
+                raise InputError(f"{waiting} regions of labelling step {lab.step} are not labelled yet: label them first")
+            if lab.step != lab.store.steps()[-1]:
+                raise InputError(f"step {lab.step} is not the run's newest (step {lab.store.steps()[-1]}): "
+                                 f"go on with `semal-plugin run --resume {lab.run.path}`")
+            self.runner.start(lab.step)
+            return {"round": self.runner.state()}
         if path == "/api/undo":
             edit, t = None, s.undo(body.get("edit"))
         elif "region" in body:
@@ -283,7 +336,7 @@ class _Handler(BaseHTTPRequestHandler):
 
     def do_POST(self) -> None:
         path = self.path.split("?")[0]
-        if path not in ("/api/label", "/api/undo"):
+        if path not in ("/api/label", "/api/undo", "/api/next-round"):
             self.close_connection = True
             return self._json({"error": f"no such action: {path}"}, HTTPStatus.NOT_FOUND)
         if not self._allowed(write=True):

@@ -131,6 +131,39 @@ def open_labelling(path: Path, step: int | None = None) -> Labelling:
     return Labelling(run, config, regions, store, step)
 
 
+def next_round(path: Path, report=lambda phase: None) -> Path:
+    """What `semal-plugin run --resume DIR` (no other flag) does to the run in `path`: train the
+    round its labelled step waits for, evaluate it, choose the next step's regions (the page's
+    "next round" button runs this in the background). `report(phase)` hears each phase; the loop's
+    own messages are swallowed (the page shows the phases)."""
+    import io
+
+    from rich.console import Console
+
+    from ..loop.controller import Loop, resumed
+
+    rd = RunDir(Path(path))
+    rd.require()
+    stored = rd.read_config()
+    # as cli/main.py's resume_config with no flag given: the stored rounds, device auto
+    config = resumed(stored, output=rd.path, rounds=stored.rounds, device="auto", progress=False, allow_partial=False)
+
+    class Reporting(Loop):
+        def open(self):
+            report("opening the run and its scene")
+            super().open()
+
+        def round(self, k):
+            report(f"training and evaluating round {k}")
+            super().round(k)
+
+        def select(self, field, k, row):
+            report(f"scoring the pool and choosing the regions of step {k + 1}")
+            return super().select(field, k, row)
+
+    return Reporting(config, resume=True, console=Console(file=io.StringIO())).run()
+
+
 def step_summary(lab: Labelling) -> str:
     """One line on the step from the label files and regions alone (no scene: the server prints
     it at once, before the scene has loaded)."""

@@ -283,8 +283,49 @@ def test_the_page_follows_the_run_to_its_next_step(served_page):
     page.wait_for_selector("#done:not([hidden])")
     assert f"semal-plugin run --resume {run}" in page.inner_text("#done")
     assert cli("run", "--resume", run) == 0  # trains round 0, selects the regions of step 1
-    page.wait_for_function("S.step === 1", timeout=15000)  # by itself, no restart, no reload
+    page.wait_for_selector("body[data-step='1']", timeout=15000)  # by itself, no restart, no reload
     p.open(reload=True)
     n = len(np.load(run / "rounds/0/selected.npy"))
     assert page.evaluate("S.step") == 1 and page.inner_text("#counter") == f"0 of {n} regions labelled"
     assert page.is_hidden("#done")
+
+
+def test_the_next_round_button_gives_the_run_that_resume_gives(run_copy, browser, tmp_path):
+    import json
+    import shutil
+
+    lab = open_labelling(run_copy)
+    s, gt = lab.labeller, ground_truth(run_copy)
+    for r in s.region_ids:  # step 0 labelled with each region's majority class
+        t = int(lab.regions.frames[r])
+        values, counts = np.unique(gt[t][lab.regions.maps[t] == r], return_counts=True)
+        s.label_region(t, int(r), int(values[np.argmax(counts)]))
+    twin = tmp_path / "twin"
+    shutil.copytree(run_copy, twin)
+
+    p = Page(browser, lab, follow=True)  # opened before it was labelled: `label` refuses a labelled run
+    try:
+        page = p.page
+        page.wait_for_selector("#next-round")
+        page.evaluate("""window.seen = []; new MutationObserver(() => seen.push(document.getElementById('round-state').textContent))
+                         .observe(document.getElementById('round-state'), {childList: true, characterData: true, subtree: true})""")
+        page.click("#next-round")
+        page.wait_for_selector("body[data-step='1']", timeout=180_000)  # the new step opens by itself
+        seen = page.evaluate("seen")
+        n = len(np.load(run_copy / "rounds/0/selected.npy"))
+        assert page.inner_text("#counter") == f"0 of {n} regions labelled"
+    finally:
+        p.close()
+    assert any(text.endswith("\u2026") for text in seen), seen  # its phase was shown while it ran
+    assert p.server.runner.state() | {"phase": None} == {"running": False, "phase": None, "error": None, "finished": True, "step": 0}
+
+    assert cli("run", "--resume", twin) == 0
+    for name in ("initial.npy", "rounds/0/selected.npy", "config.json"):
+        a, b = (r / name for r in (run_copy, twin))
+        assert a.read_bytes() == b.read_bytes(), name
+    assert np.array_equal(np.load(run_copy / "pool.npz")["round_of"], np.load(twin / "pool.npz")["round_of"])
+    ma, mb = (json.loads((r / "metrics.json").read_text()) for r in (run_copy, twin))
+    timings = {"train_seconds", "eval_seconds", "score_seconds", "select_seconds"}
+    assert ma["dataset"] == mb["dataset"] | {"path": ma["dataset"]["path"]} or ma["dataset"] == mb["dataset"]
+    assert [{k: v for k, v in r.items() if k not in timings} for r in ma["rounds"]] == \
+        [{k: v for k, v in r.items() if k not in timings} for r in mb["rounds"]]

@@ -138,3 +138,18 @@ def test_a_write_for_another_step_is_refused(served):
     code, answer = post(server.url, "api/label", json.loads(body) | {"step": 1})
     assert code == 400 and "reload the page" in answer["error"]
     assert _labels(lab) == {}
+
+
+def test_the_next_round_waits_for_every_label_and_for_the_page(run_copy):
+    lab = open_labelling(run_copy)
+    server, _ = start_in_thread(lab, follow=True)
+    try:
+        code, answer = post(server.url, "api/next-round", {"step": 0})
+        assert code == 400 and f"{len(lab.labeller.region_ids)} regions of labelling step 0 are not labelled yet" in answer["error"]
+        body = b'{"step": 0}'
+        status, answer = _raw(server, "POST", "/api/next-round", body, {"Origin": "http://evil.example", "Content-Length": str(len(body))})
+        assert status == 403
+        assert not (run_copy / "rounds").exists() and not server.runner.running
+    finally:
+        server.shutdown()
+        server.server_close()

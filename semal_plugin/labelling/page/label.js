@@ -7,7 +7,7 @@ const NOT_LABELLED = -2, VOID = -1;
 const OUTLINE = "rgb(255, 0, 255)"; // semal_plugin.tools.export.HIGHLIGHT: no class has it
 const VOID_COLOUR = [40, 40, 40];
 const PENDING_MS = 1000;       // how long a first digit waits for a second (classes 10 and above)
-const POLL_MS = 2000;          // a labelled step asks this often whether `run --resume` made the next
+const POLL_MS = 1000;          // a labelled step asks this often whether `run --resume` made the next
 const TOKEN = document.querySelector("meta[name='semal-token']").content; // writes carry it (server.py)
 const $ = (id) => document.getElementById(id);
 const canvas = $("canvas"), ctx = canvas.getContext("2d");
@@ -80,29 +80,56 @@ function updateCounts(counts) {
   showDone(counts.labelled === counts.total);
 }
 
-// A labelled step says what comes next, and (following the run) waits for the next step.
+// A labelled step says what comes next, offers to run it here, and (following the run) waits
+// for the next step: the page opens it by itself.
 function showDone(done) {
   const box = $("done");
   box.hidden = !done;
-  if (done) {
+  if (done && box.dataset.step !== String(S.step)) {
+    box.dataset.step = S.step;
     const lastRound = S.step >= S.rounds - 1;
+    const newest = S.step === S.steps[S.steps.length - 1];
     const then = lastRound
-      ? `It trains round ${S.step}, the run's last, and finishes (add --rounds ${S.rounds + 1} to go on).`
+      ? `It trains round ${S.step}, the run's last, and the run is finished (add --rounds ${S.rounds + 1} to go on).`
       : `It trains round ${S.step} on these labels and chooses the regions of step ${S.step + 1}; ` +
-        (S.following ? "this page then shows them by itself." : "then serve them with semal-plugin label --run (without --round).");
-    box.innerHTML = `<b>Every region of labelling step ${S.step} is labelled.</b> Next, in a terminal: <code></code> <span></span>`;
+        (S.following ? "this page then shows them by itself." : "serve them with semal-plugin label --run (without --round).");
+    box.innerHTML = `<b>Every region of labelling step ${S.step} is labelled.</b> Next, in a terminal: <code></code> <span class="then"></span>` +
+      (S.following && newest ? ` Or here: <button id="next-round"></button> <span id="round-state" aria-live="polite"></span>` : "");
     box.querySelector("code").textContent = S.resume;
-    box.querySelector("span").textContent = then;
+    box.querySelector(".then").textContent = then;
+    const button = $("next-round");
+    if (button) {
+      button.textContent = lastRound ? `train round ${S.step} (the last)` : `train round ${S.step} and choose step ${S.step + 1}`;
+      button.addEventListener("click", () => enqueue(async () => {
+        button.disabled = true;
+        showRound((await api("/api/next-round", { step: S.step })).round);
+      }));
+    }
   }
+  if (done && S.round) showRound(S.round);
   if (done && S.following && !pollTimer) {
     pollTimer = setInterval(() => enqueue(async () => {
       const st = await api("/api/state");
-      if (st.step !== S.step) await start();
+      if (st.step !== S.step) { await start(); return; }
+      S.round = st.round;
+      showRound(st.round);
     }), POLL_MS);
   } else if (!(done && S.following) && pollTimer) {
     clearInterval(pollTimer);
     pollTimer = null;
   }
+}
+
+// the background round's phase, or how it ended
+function showRound(r) {
+  const el = $("round-state"), button = $("next-round");
+  if (!el || !r || r.step !== S.step) return;  // a round of an earlier step says nothing here
+  if (r.running) el.textContent = `${r.phase}\u2026`;
+  else if (r.error) el.textContent = r.error;
+  else if (r.finished) el.textContent = "done: the run has finished its rounds (metrics.json)";
+  else el.textContent = "";
+  if (button) button.disabled = r.running || r.finished;
+  document.body.dataset.round = r.running ? "running" : r.error ? "error" : r.finished ? "finished" : "";
 }
 
 function buildPalette() {
@@ -521,7 +548,10 @@ async function start() {
   const before = S ? S.step : null;
   S = await api("/api/state");
   W = S.width; H = S.height;
-  if (before !== null && before !== S.step) undoStack.length = 0;  // edits of the old step are gone
+  if (before !== null && before !== S.step) {
+    undoStack.length = 0;  // edits of the old step are gone
+    $("done").dataset.step = "";
+  }
   buildPalette();
   buildFrames();
   applyFilter();
