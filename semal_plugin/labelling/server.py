@@ -18,7 +18,7 @@ HTTP API (JSON; errors are HTTP 400 with {"error": one sentence}, refused reques
                                     (the newest) is labelled; /api/state's "round" tells its phase
 
 Who may ask (docs/labelling.md#security): every request must name this machine in its Host
-header (an IP address, localhost or the machine's own name, at the server's port: a DNS-rebinding
+header (an IP address, localhost, the machine's own name or --host's, at the server's port: a DNS-rebinding
 page names its own domain); a POST must carry the header X-Semal-Token with the token written into
 the page (<meta name="semal-token">, new at every start), and a POST whose Origin is not the page's
 own is refused. A page elsewhere can neither read the token nor pass the Origin check.
@@ -139,7 +139,7 @@ class LabelServer(ThreadingHTTPServer):
         except OSError as e:
             what = "pass another --port (0 = any free port)" if e.errno == errno.EADDRINUSE else "pass another --host"
             raise InputError(f"cannot serve on {host}:{port} ({e.strerror or e}): {what}") from None
-        self._names = {"localhost"} | {n.lower() for n in (socket.gethostname(), socket.getfqdn()) if n}
+        self._names = {"localhost", host.lower()} | {n.lower() for n in (socket.gethostname(), socket.getfqdn()) if n}
         lab.store.remove_stale_temporaries()
         if lazy:
             threading.Thread(target=self._load, name="label-load", daemon=True).start()
