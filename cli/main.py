@@ -1,5 +1,6 @@
-"""`semal-plugin`: run, compare, export, view, info, check-adapter, check-strategy,
-bench {train,render,select,score,run}, label {serve,export,import} (`label --run DIR` serves).
+"""`semal-plugin`: run, compare, export {selection,labels} (`export --run DIR` exports the
+selection), view, info, check-adapter, check-strategy, bench {train,render,select,score,run},
+label {serve,export,import} (`label --run DIR` serves).
 
 tyro builds every command from the dataclasses below; the commands that train a model embed that
 model's own config dataclass as `--model-config.*` flags, with the chosen preset's values as
@@ -56,7 +57,7 @@ class Compare(SweepConfig):
 
 
 @dataclass
-class Export:
+class ExportSelection:
     """Write the selection of a round as PNG overlays, masks, entropy maps and PLY files."""
 
     run: Path
@@ -69,6 +70,33 @@ class Export:
     """where the round's field renders: auto (CUDA when present), cpu, cuda, cuda:N"""
     onnx: bool = False
     """also write the round's field as field.onnx (the `onnx` adapter renders it)"""
+
+
+@dataclass
+class ExportLabels:
+    """Write the labelled scene: every frame's class map at the scene's own size (given labels win
+    over the field's), confidence maps, a review list and a semantic 3D map (docs/labelling.md#the-labelled-scene).
+    It renders every pixel of every chosen frame: frames x width x height rays, at the rate
+    `semal-plugin bench render` measures (a 180-frame 320x240 scene is 13.8M rays)."""
+
+    run: Path
+    """the run directory"""
+    round: int | None = None
+    """whose field labels the scene; default: the latest round with a trained field"""
+    format: Literal["auto", "replica", "scannet", "nerfstudio", "png"] = "auto"
+    """auto: the scene's own layout (the built-in room: replica); png: indexed PNGs (255 = void) with colour pictures"""
+    frames: str = "all"
+    """train, test, all, or a trajectory file (one flattened 4x4 camera-to-world per line, OpenCV axes, as traj_w_c.txt) of novel views"""
+    output: Path | None = None
+    """a new or empty folder; default: <run>/labels-export/round<k>-<format>"""
+    confidence: Literal["entropy", "softmax"] = "entropy"
+    """confidence map: 1 - entropy / log C, or the top softmax probability"""
+    map: bool = True
+    """fuse the labelled frames into map/mesh.ply with Open3D's TSDF (map/points.ply is always written)"""
+    voxel: float | None = None
+    """TSDF voxel size in scene units; default: the scene box's diagonal / 384"""
+    device: str = "auto"
+    """where the round's field renders: auto (CUDA when present), cpu, cuda, cuda:N"""
 
 
 @dataclass
@@ -136,7 +164,8 @@ class LabelImport:
 
 
 LABEL = {"serve": LabelServe, "export": LabelExport, "import": LabelImport}
-COMMANDS = {"run": Run, "compare": Compare, "export": Export, "view": View, "info": Info,
+EXPORT = {"selection": ExportSelection, "labels": ExportLabels}
+COMMANDS = {"run": Run, "compare": Compare, "view": View, "info": Info,
             "check-adapter": CheckAdapter, "check-strategy": CheckStrategy}
 
 
@@ -177,7 +206,8 @@ def command_type(argv: list[str]):
 
     bench = Annotated[union(BENCH), sub("bench", description="Speed and memory, measured.")]
     label = Annotated[union(LABEL), sub("label", description="A person labels a step of an --oracle person run.")]
-    return Union[union(COMMANDS), bench, label]  # noqa: UP007
+    export = Annotated[union(EXPORT), sub("export", description="A round's selection, or the labelled scene.")]
+    return Union[union(COMMANDS), export, bench, label]  # noqa: UP007
 
 
 def _run_config(cmd) -> RunConfig:
@@ -242,11 +272,18 @@ def handle(cmd, argv: list[str]) -> int:
         from semal_plugin.experiments.compare import compare
 
         compare(SweepConfig(**{f.name: getattr(cmd, f.name) for f in dataclasses.fields(SweepConfig)}), console)
-    elif isinstance(cmd, Export):
+    elif isinstance(cmd, ExportSelection):
         from semal_plugin.tools.export import export_run
 
         out = export_run(cmd.run, cmd.round, cmd.output, device=cmd.device, onnx=cmd.onnx)
         console.print(f"exported to [bold]{out}[/]")
+    elif isinstance(cmd, ExportLabels):
+        from semal_plugin.tools.export_labels import export_labels, summary
+
+        out, legend = export_labels(cmd.run, cmd.round, cmd.format, cmd.frames, cmd.output, cmd.confidence,
+                                    cmd.map, cmd.voxel, cmd.device)
+        console.print(summary(legend))
+        console.print(f"labelled scene written to [bold]{out}[/]")
     elif isinstance(cmd, View):
         from semal_plugin.tools.viewer import view_run
 
@@ -276,6 +313,8 @@ def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["label"] and len(argv) > 1 and argv[1].startswith("--") and argv[1] not in ("--help", "-h"):
         argv = ["label", "serve", *argv[1:]]  # `semal-plugin label --run DIR` serves the page
+    if argv[:1] == ["export"] and len(argv) > 1 and argv[1].startswith("--") and argv[1] not in ("--help", "-h"):
+        argv = ["export", "selection", *argv[1:]]  # `semal-plugin export --run DIR` exports the selection
     try:
         cmd = tyro.cli(command_type(argv), args=argv, prog="semal-plugin", config=(tyro.conf.OmitSubcommandPrefixes,))
         code = handle(cmd, argv)

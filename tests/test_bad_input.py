@@ -159,12 +159,12 @@ def _label_file_value(value: int):
 
 
 def _on_run(prepare, *extra):
-    """A command on a copy of the finished run, after `prepare(run_dir)`."""
+    """A command on a copy of the finished run, after `prepare(run_dir)`; RUN and RUN/... name it."""
 
     def make(ctx: Ctx):
         run = ctx.run_copy()
         prepare(run)
-        return [a if a != "RUN" else run for a in extra], run
+        return [run / a.removeprefix("RUN/") if a.startswith("RUN/") else run if a == "RUN" else a for a in extra], run
 
     return make
 
@@ -376,6 +376,21 @@ def _bare_scene(ctx: Ctx) -> Path:
     return scene
 
 
+def _scene_of_other_kind(run: Path):
+    """The run's config pointed at a nerfstudio scene (frames named frame_<i>)."""
+    write_nerfstudio(run / "ns_scene")
+    _config_value("data", "nerfstudio")(run)
+    _config_value("data_path", str(run / "ns_scene" / "transforms.json"))(run)
+
+
+def _scene_changed(run: Path):
+    """The run's scene replaced by another one with other frames (its regions no longer fit)."""
+    from scene_files import write_replica
+
+    write_replica(run / "other_scene", n=13)
+    _config_value("data_path", str(run / "other_scene"))(run)
+
+
 CASES = [
     # scenes: poses that are no rigid transform, incomplete frames, mixed depth encodings
     Case("pose-zeros", lambda c: _traj_line(c, 3, np.zeros((4, 4))), "line 4 (frame 3)"),
@@ -548,6 +563,25 @@ CASES = [
          "--run", "RUN", "--labels", "PNGS"), "the label image is 67x48 but the run's frames are 64x48"),
     Case("label-import-class-outside", _on_person(_label_pngs(_png_of_first(lambda hw: np.full(hw, 99, np.uint8))), "label", "import",
          "--run", "RUN", "--labels", "PNGS"), "value 99 at pixel"),
+    # export labels: the labelled scene
+    Case("export-labels-format-the-scene-cannot-take", _on_run(_scene_of_other_kind, "export", "labels", "--run", "RUN", "--format", "replica"),
+         "names frames by number, but frame 'frame_1' of this nerfstudio scene has none"),
+    Case("export-labels-round-without-field", _on_run(lambda r: None, "export", "labels", "--run", "RUN", "--round", "5"),
+         "round 5 has no trained field"),
+    Case("export-labels-trajectory-malformed", _on_run(lambda r: (r / "views.txt").write_text("1 0 0 0\n"), "export", "labels", "--run", "RUN",
+                                                       "--frames", "RUN/views.txt"), "expected one flattened 4x4 matrix (16 numbers) per line"),
+    Case("export-labels-trajectory-not-rigid", _on_run(lambda r: (r / "views.txt").write_text(" ".join(["2"] * 16) + "\n"), "export", "labels",
+                                                       "--run", "RUN", "--frames", "RUN/views.txt"), "views.txt, line 1: the pose"),
+    Case("export-labels-trajectory-missing", _on_run(lambda r: None, "export", "labels", "--run", "RUN", "--frames", "RUN/views.txt"),
+         "views.txt: file not found"),
+    Case("export-labels-output-holds-files", _on_run(lambda r: None, "export", "labels", "--run", "RUN", "--output", "RUN/rounds"),
+         "the folder already holds files"),
+    Case("export-labels-output-a-file", _on_run(lambda r: None, "export", "labels", "--run", "RUN", "--output", "RUN/config.json"),
+         "--output is a file, not a folder"),
+    Case("export-labels-voxel-0", _on_run(lambda r: None, "export", "labels", "--run", "RUN", "--voxel", "0"), "--voxel must be a positive size"),
+    Case("export-labels-scene-moved", _on_run(_config_value("data_path", "/nonexistent/scene"), "export", "labels", "--run", "RUN"),
+         "/nonexistent/scene: directory not found"),
+    Case("export-labels-scene-changed", _on_run(_scene_changed, "export", "labels", "--run", "RUN"), "the scene moved or changed since the run"),
     Case("label-import-unselected-frame", _on_person(_label_pngs(_png_of_unselected_frame), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "has no regions to label in step 0"),
 ]

@@ -151,9 +151,9 @@ class RunConfig:
         return cls(**kw)
 
 
-def working_scene(config: RunConfig):
-    """The run's scene at the model's working width (`image_width`; the aspect ratio kept, never
-    upsampled). `config` must be resolved."""
+def source_scene(config: RunConfig):
+    """The run's scene at its own resolution, as the loader reads it (`export labels` renders at
+    this size). `config` must be resolved."""
     from ..scene import load_scene
 
     options = {} if config.classes is None else {"classes_file": Path(config.classes)}
@@ -163,9 +163,17 @@ def working_scene(config: RunConfig):
         options["num_frames"] = config.scene_frames
     if config.oracle == "person" and config.data in ("replica", "nerfstudio"):
         options["labels_optional"] = True  # a person labels the scene: it may have no labels yet
-    scene = load_scene(config.data, config.data_path, seed=config.scene_seed, **options)
-    width = config.model_config.image_width
-    w, h = scene.image_size
-    if 0 < width < w:
-        scene = scene.resized(width, max(1, round(width * h / w)))
-    return scene
+    return load_scene(config.data, config.data_path, seed=config.scene_seed, **options)
+
+
+def working_size(config: RunConfig, size: tuple[int, int]) -> tuple[int, int]:
+    """(W, H) at the model's working width (`image_width`) for a source image of `size`: the
+    aspect ratio kept, never upsampled."""
+    width, (w, h) = config.model_config.image_width, size
+    return (width, max(1, round(width * h / w))) if 0 < width < w else (w, h)
+
+
+def working_scene(config: RunConfig):
+    """The run's scene at the model's working size (`working_size`). `config` must be resolved."""
+    scene = source_scene(config)
+    return scene.resized(*working_size(config, scene.image_size))
