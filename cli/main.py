@@ -101,12 +101,15 @@ class ExportLabels:
 
 @dataclass
 class View:
-    """Open an exported selection in the Open3D viewer (or say how to)."""
+    """Open a round's selection (`--run DIR`) or a labelled scene's 3D map (`--labels DIR`, an
+    `export labels` folder) in the Open3D viewer, or say how to."""
 
-    run: Path
-    """the run directory (run `export` first)"""
+    run: Path | None = None
+    """the run directory: its selection (exported first where it is not yet)"""
     round: int | None = None
-    """default: the latest round that made a selection (exported first where it is not yet)"""
+    """with --run: default, the latest round that made a selection"""
+    labels: Path | None = None
+    """an `export labels` folder: its map/mesh.ply (or map/points.ply when it has no mesh), coloured by class"""
 
 
 @dataclass
@@ -285,9 +288,13 @@ def handle(cmd, argv: list[str]) -> int:
         console.print(summary(legend))
         console.print(f"labelled scene written to [bold]{out}[/]")
     elif isinstance(cmd, View):
-        from semal_plugin.tools.viewer import view_run
+        from semal_plugin.tools.viewer import view_labels, view_run
 
-        print(view_run(cmd.run, cmd.round))
+        if (cmd.run is None) == (cmd.labels is None):
+            raise InputError("view takes one of --run DIR (a round's selection) or --labels DIR (an `export labels` folder)")
+        if cmd.labels is not None and cmd.round is not None:
+            raise InputError("--round goes with --run; an `export labels` folder holds one round")
+        print(view_run(cmd.run, cmd.round) if cmd.run is not None else view_labels(cmd.labels))
     elif isinstance(cmd, Info):
         from semal_plugin.scene import load_scene
         from semal_plugin.tools.info import info_table, scene_info

@@ -507,6 +507,8 @@ CASES = [
     Case("bench-train-scene-frames-2", lambda c: (["bench", "train", "--scene-frames", "2"], None), "--scene-frames must be at least 5"),
     Case("bench-train-data-without-path", lambda c: (["bench", "train", "--data", "replica"], None), "--data replica needs a path"),
     Case("bench-render-scene-missing", lambda c: (["bench", "render", "--data", "replica", "--data-path", c.tmp / "nope"], None), "nope: directory not found"),
+    Case("bench-export-not-a-run", lambda c: (["bench", "export", "--run", c.tmp / "nope"], None), "nope: not a run directory"),
+    Case("bench-export-round-without-field", _on_run(lambda r: None, "bench", "export", "--run", "RUN", "--round", "5"), "round 5 has no trained field"),
     # the contract suites: a name that is not installed is bad input, not a failed check
     Case("check-adapter-unknown", lambda c: (["check-adapter", "no_such_model"], None), "unknown model 'no_such_model': available are"),
     Case("check-adapter-unknown-preset", lambda c: (["check-adapter", "hash_grid", "--preset", "nope"], None), "unknown preset 'nope' for model 'hash_grid'"),
@@ -582,6 +584,10 @@ CASES = [
     Case("export-labels-scene-moved", _on_run(_config_value("data_path", "/nonexistent/scene"), "export", "labels", "--run", "RUN"),
          "/nonexistent/scene: directory not found"),
     Case("export-labels-scene-changed", _on_run(_scene_changed, "export", "labels", "--run", "RUN"), "the scene moved or changed since the run"),
+    Case("view-neither-run-nor-labels", lambda c: (["view"], None), "view takes one of --run DIR"),
+    Case("view-run-and-labels", _on_run(lambda r: None, "view", "--run", "RUN", "--labels", "RUN"), "view takes one of --run DIR"),
+    Case("view-labels-not-an-export", _on_run(lambda r: None, "view", "--labels", "RUN"), "not an `export labels` folder (it has no legend.json)"),
+    Case("view-labels-with-round", _on_run(lambda r: None, "view", "--labels", "RUN", "--round", "1"), "--round goes with --run"),
     Case("label-import-unselected-frame", _on_person(_label_pngs(_png_of_unselected_frame), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "has no regions to label in step 0"),
 ]

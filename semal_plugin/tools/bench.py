@@ -68,6 +68,35 @@ def score(
     return out
 
 
+def export(run_dir: Path, round: int | None, frames: str, fuse: bool, device: str) -> dict:
+    """Time `export labels` of a run's round into a temporary folder: the whole export, and the
+    share spent rendering (every pixel of every frame at the scene's size) and fusing the map."""
+    from ..field import resolve_device
+    from .export_labels import export_labels
+    from .machine import machine_info
+
+    dev = resolve_device(device)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        _, legend = export_labels(run_dir, round, frames=frames, out_dir=Path(tmp) / "labels", fuse=fuse, device=str(dev), progress=False)
+        seconds = time.perf_counter() - t0
+    w, h = legend["size"]
+    rays = len(legend["per_frame"]) * w * h
+    return {
+        **machine_info(dev),
+        "precision": legend["cost"]["precision"],
+        "round": legend["round"],
+        "frames": len(legend["per_frame"]),
+        "image_size": f"{w}x{h}",
+        "rays": rays,
+        "seconds": seconds,
+        "render_seconds": legend["cost"]["render_seconds"],
+        "render_rays_per_s": rays / max(legend["cost"]["render_seconds"], 1e-9),
+        "fuse_seconds": legend["cost"]["fuse_seconds"],
+        "peak_rss_mb": peak_rss_mb(),
+    }
+
+
 def run(config) -> dict:
     """The whole loop of a RunConfig, as `semal-plugin run` does it, in a fresh directory (a
     temporary one unless config.output names one)."""

@@ -1,6 +1,6 @@
 """The `semal-plugin bench` commands: their options (tyro builds the flags from these dataclasses,
 each field's docstring its --help) and what each runs (`bench_command`). The measurements live in
-bench_fields (train, render), bench_select (select) and bench (score, run); how to read them is
+bench_fields (train, render), bench_select (select) and bench (score, export, run); how to read them is
 docs/performance.md#how-to-measure.
 """
 
@@ -112,6 +112,25 @@ class BenchScore:
 
 
 @dataclass
+class BenchExport:
+    """Seconds of `export labels` on a run (rendering every pixel of every frame, fusing the map,
+    writing the files), into a temporary folder that is removed afterwards."""
+
+    run: Path
+    """the run directory whose round is exported"""
+    round: int | None = None
+    """default: the latest round with a trained field"""
+    frames: str = "all"
+    """train, test, all, or a trajectory file (as `export labels --frames`)"""
+    map: bool = True
+    """include the TSDF fusion of map/mesh.ply"""
+    device: str = "auto"
+    """auto (CUDA when present), cpu, cuda, cuda:N"""
+    json: bool = False
+    """print JSON instead of a table"""
+
+
+@dataclass
 class BenchRun(RunConfig):
     """Wall time and peak memory of a whole run (default: the default `semal-plugin run`)."""
 
@@ -119,7 +138,7 @@ class BenchRun(RunConfig):
     """print JSON instead of a table"""
 
 
-BENCH = {"train": BenchTrain, "render": BenchRender, "select": BenchSelect, "score": BenchScore, "run": BenchRun}
+BENCH = {"train": BenchTrain, "render": BenchRender, "select": BenchSelect, "score": BenchScore, "export": BenchExport, "run": BenchRun}
 
 
 def emit(console: Console, result: dict, as_json: bool, title: str) -> None:
@@ -152,8 +171,9 @@ LEAST = {"steps": 1, "rays": 1, "regions": 2, "k": 1, "feature_dim": 1, "frames"
 def check_counts(cmd) -> None:
     """One InputError for a count flag below its least, before any scene is made or loaded."""
     for f in dataclasses.fields(cmd):
-        if f.name in LEAST and getattr(cmd, f.name) < LEAST[f.name]:
-            raise InputError(f"--{f.name.replace('_', '-')} must be at least {LEAST[f.name]}, got {getattr(cmd, f.name)}")
+        value = getattr(cmd, f.name)
+        if f.name in LEAST and isinstance(value, int) and value < LEAST[f.name]:  # bench export's --frames is a name
+            raise InputError(f"--{f.name.replace('_', '-')} must be at least {LEAST[f.name]}, got {value}")
     if isinstance(cmd, BenchSelect) and cmd.k > cmd.regions:
         raise InputError(f"--k must be at most --regions ({cmd.regions}), got {cmd.k}")
 
@@ -189,6 +209,8 @@ def bench_command(cmd, console: Console) -> None:
     elif isinstance(cmd, BenchScore):
         res = bench.score(cmd.model, cmd.model_config, cmd.strategy, cmd.frames, cmd.width, cmd.height, cmd.train_steps, cmd.device)
         emit(console, res, cmd.json, "bench score")
+    elif isinstance(cmd, BenchExport):
+        emit(console, bench.export(cmd.run, cmd.round, cmd.frames, cmd.map, cmd.device), cmd.json, "bench export")
     elif isinstance(cmd, BenchRun):
         config = RunConfig(**{f.name: getattr(cmd, f.name) for f in dataclasses.fields(RunConfig)})
         emit(console, bench.run(config), cmd.json, "bench run")

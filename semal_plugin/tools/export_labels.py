@@ -25,6 +25,7 @@ import math
 import os
 import re
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -340,16 +341,20 @@ def _write(root: Path, scene: Scene, field: FieldModel, frames: list[Frame], giv
         tsdf = SemanticTSDF(voxel, scene.far, palette)
     stride = max(1, math.ceil(math.sqrt(len(frames) * w * h / DEFAULT_MAP_POINTS)))
     pts, cls = [], []
+    seconds = {"render": 0.0, "fuse": 0.0}  # the rest of the export is writing files
     it = frames
     if progress:
         from rich.progress import track
 
         it = track(frames, description=f"rendering {len(frames)} frames at {w}x{h}")
     for f in it:
+        t0 = time.perf_counter()
         o, d = frame_rays(f.K, f.pose, w, h)
         out = field.render_rays(*to_tensors(o, d, field.device))
+        logits = out.logits.cpu()
+        seconds["render"] += time.perf_counter() - t0
         region_map, given = (None, np.full((h, w), NOT_LABELLED, np.int16)) if f.train_index is None else given_labels.frame(f.train_index)
-        labels, conf = compose(out.logits, given, confidence)
+        labels, conf = compose(logits, given, confidence)
         has = given != NOT_LABELLED
         rendered_depth = out.depth.reshape(h, w).cpu().numpy().astype(np.float32)
         rgb = f.image
@@ -372,7 +377,9 @@ def _write(root: Path, scene: Scene, field: FieldModel, frames: list[Frame], giv
         if region_map is not None:
             region_rows += _unsure_regions(f.name, region_map, conf, has)
         if tsdf is not None:
+            t0 = time.perf_counter()
             tsdf.integrate(labels, depth, f.K, f.pose)
+            seconds["fuse"] += time.perf_counter() - t0
         p, c = labelled_points(labels, depth, f.K, f.pose, stride)
         pts.append(p)
         cls.append(c)
@@ -401,10 +408,14 @@ def _write(root: Path, scene: Scene, field: FieldModel, frames: list[Frame], giv
     o3d.t.io.write_point_cloud(str(root / "map" / "points.ply"), class_point_cloud(points, point_cls, np.asarray(scene.class_ids), palette))
     legend["map"] = {"points": int(len(points)), "pixel_stride": stride}
     if tsdf is not None:
+        t0 = time.perf_counter()
         mesh, vertex_cls = tsdf.mesh()
+        seconds["fuse"] += time.perf_counter() - t0
         o3d.t.io.write_triangle_mesh(str(root / "map" / "mesh.ply"), mesh)
         legend["map"] |= {"voxel": voxel, "vertices": int(len(vertex_cls)),
                           "vertices_per_class": {scene.class_names[c]: int(n) for c, n in enumerate(np.bincount(vertex_cls, minlength=C)) if n}}
+    # What the export cost (`bench export` reports it with the machine).
+    legend["cost"] = {f"{k}_seconds": round(v, 3) for k, v in seconds.items()} | {"precision": getattr(field, "precision", "fp32")}
     return legend
 
 

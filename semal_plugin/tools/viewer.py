@@ -1,5 +1,6 @@
-"""`semal-plugin view`: a round's export (points.ply, cameras.ply) in Open3D's viewer, or, without a
-display, how to open it elsewhere."""
+"""`semal-plugin view`: a round's export (points.ply, cameras.ply), or a labelled scene's 3D map
+(`export labels`: map/mesh.ply, map/points.ply), in Open3D's viewer, or, without a display, how to
+open it elsewhere."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import open3d as o3d
 
+from ..errors import InputError
 from .export import default_export_dir, export_run, resolve_round
 
 
@@ -80,4 +82,32 @@ def view_run(run_dir: Path, round: int | None = None) -> str:
         f"  {cameras}  (training cameras; magenta = frames with selected regions)\n"
         f"with: python -c '{cmd}'\n"
         f"or in MeshLab / CloudCompare. Per-frame overlays, masks and entropy maps are in {d / 'frames'}."
+    )
+
+
+def view_labels(export_dir: Path) -> str:
+    """Show the 3D map of an `export labels` folder, its TSDF mesh coloured by class (the point
+    cloud where the export has no mesh); without a display, return how to open it elsewhere."""
+    d = Path(export_dir)
+    legend = d / "legend.json"
+    if not legend.is_file():
+        raise InputError(f"{d}: not an `export labels` folder (it has no legend.json)")
+    mesh, points = d / "map" / "mesh.ply", d / "map" / "points.ply"
+    shown = mesh if mesh.is_file() else points
+    if not shown.is_file():
+        raise InputError(f"{d / 'map'}: holds neither mesh.ply nor points.ply; export the labels again")
+    read = "read_triangle_mesh" if shown == mesh else "read_point_cloud"
+    problem = display_problem()
+    if problem is None:
+        geometry = getattr(o3d.io, read)(str(shown))
+        if shown == mesh:
+            geometry.compute_vertex_normals()
+        o3d.visualization.draw_geometries([geometry], window_name=f"semal-plugin: {d.name}")
+        return f"showed {shown}"
+    cmd = f"import open3d as o3d; o3d.visualization.draw_geometries([o3d.io.{read}({json.dumps(str(shown))})])"
+    return (
+        f"{problem} On a machine with a display, open\n"
+        f"  {shown}  (coloured by class: the colours and names are in {legend}; points.ply also holds each point's raw class id)\n"
+        f"with: python -c '{cmd}'\n"
+        "or in MeshLab / CloudCompare."
     )

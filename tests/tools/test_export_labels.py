@@ -16,6 +16,7 @@ from semal_plugin.loop.rundir import open_run
 from semal_plugin.loop.config import source_scene
 from semal_plugin.scene import load_nerfstudio, load_replica, load_scannet
 from semal_plugin.tools.export_labels import NOT_LABELLED, compose, export_labels
+from semal_plugin.tools.viewer import view_labels
 
 
 def cli(args):
@@ -128,7 +129,7 @@ def test_scannet_and_nerfstudio_exports_load_back(small_run, tmp_path):
     assert len(back.train_ids) == len(scene.train_ids)  # the split travels in train/test_filenames
 
 
-def test_png_of_novel_views_and_the_map(small_run, tmp_path):
+def test_png_of_novel_views_and_the_map(small_run, tmp_path, monkeypatch):
     scene = source_scene(open_run(small_run).config)
     traj = tmp_path / "views.txt"
     np.savetxt(traj, scene.poses[scene.test_ids[:3]].reshape(3, 16))
@@ -146,6 +147,13 @@ def test_png_of_novel_views_and_the_map(small_run, tmp_path):
     pcd = o3d.t.io.read_point_cloud(str(out / "map" / "points.ply"))
     ids = np.unique(pcd.point["class"].numpy())
     assert len(ids) and set(ids.tolist()) <= set(scene.class_ids)
+    # `view --labels` opens the mesh; without a display it says how, with a command that reads it.
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr("sys.platform", "linux")
+    msg = view_labels(out)
+    assert "No display" in msg and f"o3d.io.read_triangle_mesh({json.dumps(str(out / 'map' / 'mesh.ply'))})" in msg
+    assert len(o3d.io.read_triangle_mesh(str(out / "map" / "mesh.ply")).vertex_colors) == legend["map"]["vertices"]
 
 
 def test_a_person_run_keeps_the_persons_labels(tmp_path):
@@ -157,3 +165,14 @@ def test_a_person_run_keeps_the_persons_labels(tmp_path):
     assert region_map.shape == given.shape == (4, 6)
     np.testing.assert_array_equal(given[:2], [[4, 4, 4, 4, NOT_LABELLED, NOT_LABELLED]] * 2)  # region 1 not pooled
     np.testing.assert_array_equal(given[2:], [[-1, -1, -1, -1, NOT_LABELLED, NOT_LABELLED]] * 2)  # void given stays void
+
+
+def test_bench_export_counts_the_rays_it_renders(small_run):
+    from semal_plugin.tools.bench import export
+
+    res = export(small_run, 1, "test", False, "cpu")
+    scene = source_scene(open_run(small_run).config)
+    assert res["frames"] == len(scene.test_ids) and res["image_size"] == "64x48" and res["rays"] == len(scene.test_ids) * 64 * 48
+    assert 0 < res["render_seconds"] <= res["seconds"] and res["fuse_seconds"] == 0  # no map asked for
+    assert res["render_rays_per_s"] == pytest.approx(res["rays"] / res["render_seconds"])
+    assert {"cpu", "cpu_capability", "amx", "threads", "precision"} <= set(res) and res["precision"] == "fp32"
