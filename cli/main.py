@@ -75,7 +75,7 @@ class ExportSelection:
 @dataclass
 class ExportLabels:
     """Write the labelled scene: every frame's class map at the scene's own size (given labels win
-    over the field's), confidence maps, a review list and a semantic 3D map (docs/labelling.md#the-labelled-scene).
+    over the field's), confidence maps, a review list and a semantic 3D map (docs/labelled-scene.md).
     It renders every pixel of every chosen frame: frames x width x height rays, at the rate
     `semal-plugin bench render` measures (a 180-frame 320x240 scene is 13.8M rays)."""
 

@@ -1,6 +1,6 @@
 """A semantic 3D map from labelled frames: Open3D's TSDF integration of class-coloured frames into
 a triangle mesh, and a point cloud that carries the class id of every point
-(docs/labelling.md#the-labelled-scene).
+(docs/labelled-scene.md).
 
 TSDF fusion averages colours, so a vertex on a class boundary gets a blend; each vertex is snapped
 to the nearest palette colour, so that every vertex names exactly one class.

@@ -1,4 +1,4 @@
-"""`semal-plugin export labels`: the labelled scene a run hands back (docs/labelling.md#the-labelled-scene).
+"""`semal-plugin export labels`: the labelled scene a run hands back (docs/labelled-scene.md).
 
 Semantic-NeRF's label propagation: round k's field renders every chosen frame at the scene's own
 resolution (the field is continuous, so nothing is upsampled from the working size), and its

@@ -75,3 +75,23 @@ def test_each_tool_without_arguments_prints_its_usage():
     for name in ("analyse_selection", "maxmin_term_scales", "maxmin_diameter"):
         out = subprocess.run([sys.executable, str(TOOLS / f"{name}.py")], capture_output=True, text=True)
         assert out.returncode == 1 and f"docs/results/tools/{name}.py" in out.stderr
+
+
+def test_label_propagation_scores_every_round_of_the_chosen_runs(sweep):
+    rows = tool("label_propagation", sweep, "random")
+    assert [(r["strategy"], r["round"]) for r in rows] == [("random", 0), ("random", 1)]
+    assert rows[0]["labelled_fraction"] < rows[1]["labelled_fraction"]
+    for r in rows:
+        assert all(0 <= r[f"{part}_{m}"] <= 1 for part in ("train_unlabelled", "train", "test") for m in ("accuracy", "miou"))
+        # Given pixels are the ground truth, so all training pixels agree at least as well as the unlabelled ones.
+        assert r["train_accuracy"] >= r["train_unlabelled_accuracy"]
+
+
+def test_label_propagation_table_is_the_mean_of_its_rows(sweep):
+    rows = tool("label_propagation", sweep, "random")
+    out = subprocess.run([sys.executable, str(TOOLS / "label_propagation.py"), str(sweep), "random", "--table"],
+                         check=True, capture_output=True, text=True).stdout.splitlines()
+    assert len(out) == 2 + len(rows)  # header, rule, one line per round (one seed here: std 0)
+    cells = out[3].split("|")
+    assert cells[1].strip() == "random" and cells[2].strip() == "1"
+    assert cells[6].strip() == f"{100 * rows[1]['train_unlabelled_miou']:.2f} (0.00)"  # cells: '', strategy, round, seeds, fraction, accuracy, mIoU
