@@ -3,25 +3,24 @@ building its semantic model without LPIPS, and reading ns-train outputs (config.
 checkpoints) as nerfstudio's eval_setup does, with every problem one InputError. nerfstudio is
 imported inside the functions, so that importing this module needs only the core.
 
-LPIPS: nerfstudio's models build torchmetrics' LPIPS, whose AlexNet weights are downloaded at first
-use. It is an image metric of nerfstudio's evaluation, which the adapter never runs, so every model
-built here has that metric left out (`without_lpips`).
+LPIPS: every model built here has it left out (.lpips, `without_lpips`, re-exported here): its
+weights would be downloaded, and it is an image metric of nerfstudio's evaluation, which the adapter
+never runs.
 """
 
 from __future__ import annotations
 
-import contextlib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 
 from ...errors import InputError
 from ...scene import Scene
 from .frame import UNLABELLED, class_colours
+from .lpips import without_lpips  # noqa: F401 - re-exported: tests and tools build models with it
 
 
 def require_nerfstudio() -> None:
@@ -38,30 +37,6 @@ def require_nerfstudio() -> None:
             "model 'nerfstudio' needs nerfstudio, which is not installed: bash scripts/setup.sh --with-nerfstudio "
             "(or pip install 'semal-plugin[nerfstudio]')"
         ) from None
-
-
-class _LeftOut(nn.Module):
-    """Stands in for torchmetrics' LPIPS, whose weights would be downloaded: no weights, and it says so if used."""
-
-    def __init__(self, *args, **kwargs):
-        super().__init__()
-
-    def forward(self, *args, **kwargs):
-        raise RuntimeError("LPIPS was left out of this model by semal-plugin (its weights would be downloaded)")
-
-
-@contextlib.contextmanager
-def without_lpips():
-    """nerfstudio models built inside this block get `_LeftOut` instead of LPIPS (they import the
-    class from torchmetrics when they build their metrics)."""
-    import torchmetrics.image.lpip as lpip
-
-    real = lpip.LearnedPerceptualImagePatchSimilarity
-    lpip.LearnedPerceptualImagePatchSimilarity = _LeftOut
-    try:
-        yield
-    finally:
-        lpip.LearnedPerceptualImagePatchSimilarity = real
 
 
 def checkpoint_globals() -> list:
