@@ -391,6 +391,33 @@ def _scene_changed(run: Path):
     _config_value("data_path", str(run / "other_scene"))(run)
 
 
+def _ns_on_scene(make_scene):
+    """`run --model nerfstudio` of the ns-train output (trained on the tiny room) on the scene
+    `make_scene(ctx)` -> its folder (issue 29, item 5: a field of another scene is refused)."""
+
+    def make(ctx: Ctx):
+        out = ctx.tmp / "out"
+        args = ctx.base(out, "--model", "nerfstudio", "--model-config.nerfstudio-config", ctx.ns_output_copy(), "--model-config.steps", "0")
+        args[args.index("--data-path") + 1] = make_scene(ctx)
+        return args, out
+
+    return make
+
+
+def _other_room(ctx: Ctx) -> Path:
+    from semal_plugin.scene.synthetic import generate_synthetic
+
+    return generate_synthetic(ctx.tmp / "room1", seed=1, width=64, height=48, num_frames=40)
+
+
+def _room_with_other_images(ctx: Ctx) -> Path:
+    """The tiny room's cameras with another room's pictures."""
+    scene, other = ctx.scene_copy(), _other_room(ctx)
+    shutil.rmtree(scene / "Sequence_1" / "rgb")
+    shutil.copytree(other / "Sequence_1" / "rgb", scene / "Sequence_1" / "rgb")
+    return scene
+
+
 CASES = [
     # scenes: poses that are no rigid transform, incomplete frames, mixed depth encodings
     Case("pose-zeros", lambda c: _traj_line(c, 3, np.zeros((4, 4))), "line 4 (frame 3)"),
@@ -472,6 +499,9 @@ CASES = [
          "does not match the model of config.yml (it lacks 1 of its tensors", extra="nerfstudio"),
     Case("nerfstudio-other-classes", lambda c: (_ns(lambda c: c.ns_output_copy())(c)[0] + ["--classes", _other_classes(c)], c.tmp / "out"),
          "are not the scene's 25 (other_wall", extra="nerfstudio"),
+    Case("nerfstudio-field-of-another-room", _ns_on_scene(_other_room), "a field of another scene, not of the scene it is asked to score",
+         extra="nerfstudio"),
+    Case("nerfstudio-field-other-images", _ns_on_scene(_room_with_other_images), "is not the scene's frame", extra="nerfstudio"),
     # run directories
     Case("output-a-file", lambda c: ((c.tmp / "f").write_text("x"), c.base(c.tmp / "f"))[1:] + (c.tmp / "f",), "is a file"),
     Case("output-unwritable", lambda c: (c.base("/proc/semal-plugin-test/run"), None), "cannot create the run directory"),

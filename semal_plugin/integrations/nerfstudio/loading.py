@@ -182,7 +182,55 @@ def load_output(path: Path, scene: Scene) -> LoadedOutput:
     classes = list(model.semantics.classes)
     keep = scene_columns(classes, scene, path)
     outputs = pipeline.datamanager.train_dataparser_outputs
+    check_same_scene(path, outputs, scene)
     return LoadedOutput(model, classes, keep, outputs.dataparser_transform.double().numpy(), float(outputs.dataparser_scale), step)
+
+
+POSE_TOLERANCE = 1e-3
+"""largest difference of a camera's position (in nerfstudio's box, [-1, 1]^3) or rotation entry that is still the same camera"""
+IMAGE_TOLERANCE = 12.0
+"""largest mean absolute difference (0..255) of a frame's colours, at the scene's size, that is still the same frame"""
+
+
+def check_same_scene(path: Path, outputs, scene: Scene) -> None:
+    """The output was trained on `scene` (a field of another scene renders it as noise: issue 29,
+    item 5): every training camera of its dataparser is a camera of the scene, mapped with its
+    dataparser transform and scale (frames and poses); up to three of those frames show the
+    scene's images; the scene's centre lies in its scene box. Otherwise one InputError naming
+    the config.yml. Its frames may be a subset or another split of the scene's (nerfstudio's own
+    dataparser splits 90/10), and at another size (the loop works at the preset's width)."""
+    import cv2
+
+    from .frame import nerfstudio_cameras
+
+    T, s = outputs.dataparser_transform.double().numpy(), float(outputs.dataparser_scale)
+    theirs = outputs.cameras.camera_to_worlds.double().numpy()  # [N, 3, 4], OpenGL, in its frame
+    frames = np.arange(len(scene.poses))
+    ours = nerfstudio_cameras(scene, frames, T, s).camera_to_worlds.double().numpy()
+    another = f"{path}: a field of another scene, not of the scene it is asked to score ({scene.name})"
+    gap = np.abs(theirs[:, None] - ours[None]).reshape(len(theirs), len(ours), -1).max(-1)  # [N, F]
+    match = gap.argmin(1)
+    worst = int(gap.min(1).argmax()) if len(theirs) else 0
+    if len(theirs) and gap[worst, match[worst]] > POSE_TOLERANCE:
+        raise InputError(f"{another}: camera {worst} of its {len(theirs)} training frames is none of the scene's "
+                         f"{len(ours)} cameras (nearest differs by {gap[worst, match[worst]]:.3g} in nerfstudio's box)")
+    w, h = scene.image_size
+    for i in np.linspace(0, len(theirs) - 1, min(3, len(theirs))).round().astype(int):
+        name = Path(outputs.image_filenames[i])
+        image = cv2.imread(str(name), cv2.IMREAD_COLOR)
+        if image is None:
+            raise InputError(f"{path}: cannot read {name}, a training image of its data")
+        image = cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), (w, h), interpolation=cv2.INTER_AREA)
+        diff = float(np.abs(image.astype(np.float64) - scene.images[match[i]]).mean())
+        if diff > IMAGE_TOLERANCE:
+            raise InputError(f"{another}: its training image {name.name} is not the scene's frame {scene.frame_names[match[i]]} "
+                             f"at the same pose (mean colour difference {diff:.1f} of 255)")
+    lo, hi = scene.bounds(scene.train_ids, scene.points(scene.train_ids, max_points=20_000))
+    centre = s * (T[:, :3] @ ((lo.astype(np.float64) + hi) / 2) + T[:, 3])
+    box = outputs.scene_box.aabb.double().numpy()
+    if not ((centre >= box[0] - POSE_TOLERANCE) & (centre <= box[1] + POSE_TOLERANCE)).all():
+        raise InputError(f"{another}: the scene's centre maps to {np.round(centre, 3).tolist()}, outside its scene box "
+                         f"{np.round(box, 3).tolist()}")
 
 
 def scene_columns(classes: list[str], scene: Scene, path: Path) -> int:
