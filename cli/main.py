@@ -1,4 +1,4 @@
-"""`semal-plugin`: run, compare, export {selection,labels} (`export --run DIR` exports the
+"""`semal-plugin`: run, compare, suite, export {selection,labels} (`export --run DIR` exports the
 selection), view, info, check-adapter, check-strategy, bench {train,render,select,score,run},
 label {serve,export,import} (`label --run DIR` serves).
 
@@ -26,6 +26,7 @@ from rich.console import Console
 from semal_plugin.errors import InputError
 from semal_plugin.experiments.compare import SweepConfig
 from semal_plugin.experiments.ray_sweep import SweepFailed
+from semal_plugin.experiments.suite import DEFAULT_SCENES, SuiteConfig
 from semal_plugin.field import get_adapter
 from semal_plugin.loop.config import DataKind, Granularity, Oracle, RunConfig, check_seed
 from semal_plugin.testing.cli import CheckAdapter, CheckStrategy, check_plugin
@@ -54,6 +55,39 @@ class Compare(SweepConfig):
     """a sweep is labelled by the ground truth (a person labels one run: `run --oracle person`)"""
     allow_partial: tyro.conf.Suppress[bool] = False
     """only for --oracle person, which a sweep does not use"""
+
+
+@dataclass
+class Suite(SuiteConfig):
+    """Run compare's sweep on every scene of a suite and write one report, held-out scenes apart
+    from the development ones (docs/results.md#the-scene-suite)."""
+
+    scenes: list[str] = field(default_factory=lambda: list(DEFAULT_SCENES))
+    """the suite's scenes, each a compare sweep in OUT/<scene>/: room:N (built-in room of scene seed N), void:N or void (the void room), replica:PATH, scannet:PATH, nerfstudio:PATH; NAME=SPEC names the folder (default: room0, void0, the path's folder name); a resumed suite keeps its stored scenes and may add some"""
+    development: list[str] = field(default_factory=list)
+    """the scenes (names or specs) on which settings were chosen: reported as development (in-sample), every other scene as held out; stored when the suite starts, a resumed suite refuses another list (default: none)"""
+    scene_frames: int | None = None
+    """frames on the camera loop of the built-in rooms (room:N, void:N; default 150 = 30 training frames); scenes read from disk keep their own"""
+    strategy: tyro.conf.Suppress[str] = "maxmin"
+    """set per run by the sweep (--strategies)"""
+    seed: tyro.conf.Suppress[int] = 0
+    """set per run by the sweep (--seeds)"""
+    granularity: tyro.conf.Suppress[Granularity] = "superpixel"
+    """set per run by the sweep (--granularities)"""
+    oracle: tyro.conf.Suppress[Oracle] = "ground_truth"
+    """a sweep is labelled by the ground truth"""
+    allow_partial: tyro.conf.Suppress[bool] = False
+    """only for --oracle person, which a sweep does not use"""
+    data: tyro.conf.Suppress[DataKind] = "synthetic"
+    """set per scene (--scenes)"""
+    data_path: tyro.conf.Suppress[Path | None] = None
+    """set per scene (--scenes)"""
+    scene_seed: tyro.conf.Suppress[int] = 0
+    """set per scene (--scenes room:N)"""
+    scene_void: tyro.conf.Suppress[bool] = False
+    """set per scene (--scenes void:N)"""
+    classes: tyro.conf.Suppress[Path | None] = None
+    """a scene read from disk takes its class names from its own folder"""
 
 
 @dataclass
@@ -168,7 +202,7 @@ class LabelImport:
 
 LABEL = {"serve": LabelServe, "export": LabelExport, "import": LabelImport}
 EXPORT = {"selection": ExportSelection, "labels": ExportLabels}
-COMMANDS = {"run": Run, "compare": Compare, "view": View, "info": Info,
+COMMANDS = {"run": Run, "compare": Compare, "suite": Suite, "view": View, "info": Info,
             "check-adapter": CheckAdapter, "check-strategy": CheckStrategy}
 
 
@@ -275,6 +309,12 @@ def handle(cmd, argv: list[str]) -> int:
         from semal_plugin.experiments.compare import compare
 
         compare(SweepConfig(**{f.name: getattr(cmd, f.name) for f in dataclasses.fields(SweepConfig)}), console)
+    elif isinstance(cmd, Suite):
+        from semal_plugin.experiments.suite import suite
+
+        given = given_fields(argv)  # a resumed suite keeps its stored scenes and development list unless given
+        fields = {f.name: getattr(cmd, f.name) for f in dataclasses.fields(SuiteConfig)}
+        suite(SuiteConfig(**{**fields, **{k: fields[k] if k in given else None for k in ("scenes", "development")}}), console)
     elif isinstance(cmd, ExportSelection):
         from semal_plugin.tools.export import export_run
 
