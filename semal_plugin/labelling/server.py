@@ -3,12 +3,17 @@ standard library's ThreadingHTTPServer; the page (page/) is plain HTML and JavaS
 
 HTTP API (JSON; errors are HTTP 400 with {"error": one sentence}, refused requests HTTP 403):
 
-    GET  /api/state                 run, step, image size, classes, frames, counts, the command
-                                    that goes on once the step is labelled
+    GET  /api/state                 run, step, the working size (width, height: the labels' and
+                                    regions'), the scene's own (image_width, image_height),
+                                    classes, frames, counts, the command that goes on once the
+                                    step is labelled, and "edits": the prefix of the edit ids
+                                    this server gives for the step (the page keeps them per run
+                                    and step in localStorage and drops those of an earlier start)
     GET  /api/frame/<t>             {frame, name, regions, labels}: base64 little-endian int32
                                     region ids (-1 outside the step) and int16 labels (-2 not
                                     labelled, -1 void / skip, 0..C-1), row-major [H, W]
-    GET  /api/frame/<t>/image.png   the training frame at the run's working size
+    GET  /api/frame/<t>/image.png   the training frame's RGB at the scene's own size (the page
+                                    scales the working-size regions over it, nearest neighbour)
     POST /api/label                 {frame, value, region} (one click) or {frame, value, pixels}
                                     (a brush stroke: flat pixel indices y * W + x); optional
                                     "step": refused unless it is the step served now
@@ -130,6 +135,7 @@ class LabelServer(ThreadingHTTPServer):
         self._switch = threading.Lock()
         self._known_steps = len(lab.store.steps())
         self._images: dict[int, bytes] = {}
+        self._open: set[socket.socket] = set()  # connections being served (a browser keeps them alive)
         self.runner = RoundRunner(lab.run.path)
         check_port(port)
         if ":" in host:
@@ -158,6 +164,24 @@ class LabelServer(ThreadingHTTPServer):
                 threading.Thread(target=self.shutdown, daemon=True).start()
         finally:
             self._ready.set()
+
+    def process_request(self, request, client_address) -> None:
+        self._open.add(request)
+        super().process_request(request, client_address)
+
+    def shutdown_request(self, request) -> None:
+        self._open.discard(request)
+        super().shutdown_request(request)
+
+    def server_close(self) -> None:
+        """Also ends the connections a browser keeps alive: after this nothing is answered, as
+        when the process ends (an in-process server, e.g. a script's or a test's, restarted)."""
+        super().server_close()
+        for sock in list(self._open):
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
 
     @property
     def url(self) -> str:
@@ -212,6 +236,7 @@ class LabelServer(ThreadingHTTPServer):
         lab = self.current()
         s = lab.labeller
         w, h = lab.scene.image_size
+        h0, w0 = lab.source_image(s.frames[0]).shape[:2]
         return {
             "run": str(lab.run.path),
             "step": lab.step,
@@ -221,9 +246,12 @@ class LabelServer(ThreadingHTTPServer):
             "resume": shlex.join(["semal-plugin", "run", "--resume", str(lab.run.path)]),
             "width": w,
             "height": h,
+            "image_width": w0,
+            "image_height": h0,
             "classes": lab.classes(),
             "frames": [{"frame": t, "name": lab.frame_names[t]} for t in s.frames],
             "counts": s.counts(),
+            "edits": s.edit_prefix,
             "round": self.runner.state(),
         }
 
@@ -241,7 +269,7 @@ class LabelServer(ThreadingHTTPServer):
         lab = self.current()
         t = lab.labeller.check_frame(t)
         if t not in self._images:
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(lab.image(t), cv2.COLOR_RGB2BGR))
+            ok, buf = cv2.imencode(".png", cv2.cvtColor(lab.source_image(t), cv2.COLOR_RGB2BGR))
             self._images[t] = buf.tobytes()
         return self._images[t]
 

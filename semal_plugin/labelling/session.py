@@ -1,5 +1,6 @@
 """A run directory opened at one labelling step: what the page, `label export` and `label import`
-share (the run's config, scene at its working size, regions, classes and the label store)."""
+share (the run's config, scene at its working size, its training frames at the scene's own size,
+regions, classes and the label store)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..loop.config import RunConfig, working_scene
+from ..loop.config import RunConfig, source_scene, working_size
 from ..loop.regions import Regions
 from ..loop.rundir import RunDir
 from ..scene import Scene
@@ -26,8 +27,16 @@ class Labelling:
     step: int
 
     @functools.cached_property
+    def _loaded(self) -> tuple[Scene, np.ndarray]:
+        """The scene at the working size (loop.config.working_scene, from one load) and the training
+        frames' RGB at the scene's own size (the page shows these: labels stay at the working size)."""
+        source = source_scene(self.config)
+        scene = source.resized(*working_size(self.config, source.image_size))
+        return scene, source.images[source.train_ids]
+
+    @functools.cached_property
     def scene(self) -> Scene:
-        scene = working_scene(self.config)
+        scene = self._loaded[0]
         w, h = scene.image_size
         if (h, w) != self.regions.maps.shape[1:]:
             raise InputError(
@@ -49,7 +58,7 @@ class Labelling:
         """The same run at another labelling step, sharing the loaded scene (the server follows a
         resumed run without loading it again)."""
         other = Labelling(self.run, self.config, self.regions, self.store, step)
-        for name in ("scene", "frame_names"):
+        for name in ("_loaded", "scene", "frame_names"):
             if name in self.__dict__:
                 other.__dict__[name] = self.__dict__[name]
         return other
@@ -66,6 +75,11 @@ class Labelling:
     def image(self, t: int) -> np.ndarray:
         """[H, W, 3] uint8 RGB of training frame t at the working size."""
         return self.scene.images[int(self.scene.train_ids[t])]
+
+    def source_image(self, t: int) -> np.ndarray:
+        """[H0, W0, 3] uint8 RGB of training frame t at the scene's own size (source_scene)."""
+        self.scene  # the size check
+        return self._loaded[1][t]
 
 
 # What the page must not be confused with: its outline of unlabelled regions (the export's

@@ -158,7 +158,7 @@ class StepLabeller:
         # per frame of the step: flat pixel indices inside the step's regions and their region ids
         self.pixels = {t: np.flatnonzero(self.in_step[regions.maps[t]]) for t in self.frames}
         self._edits: dict[str, Edit] = {}
-        self._prefix = secrets.token_hex(3)
+        self.edit_prefix = secrets.token_hex(3)  # edit ids are "<prefix>-<n>": new for every labeller
         self._counter = itertools.count(1)
 
     # checks
@@ -209,7 +209,7 @@ class StepLabeller:
             old = labels.ravel()[idx].copy()
             labels.ravel()[idx] = value
             self.store.write(t, labels)
-        edit = f"{self._prefix}-{next(self._counter)}"
+        edit = f"{self.edit_prefix}-{next(self._counter)}"
         self._edits[edit] = Edit(t, idx, old, value)
         return edit
 
