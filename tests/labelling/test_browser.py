@@ -80,8 +80,8 @@ class Page:
 def served_page(run_copy, browser):
     pages = []
 
-    def make(**options):
-        pages.append(Page(browser, open_labelling(run_copy), **options))
+    def make(run=None, **options):
+        pages.append(Page(browser, open_labelling(run or run_copy), **options))
         return pages[-1]
 
     yield make
@@ -329,3 +329,209 @@ def test_the_next_round_button_gives_the_run_that_resume_gives(run_copy, browser
     assert ma["dataset"] == mb["dataset"] | {"path": ma["dataset"]["path"]} or ma["dataset"] == mb["dataset"]
     assert [{k: v for k, v in r.items() if k not in timings} for r in ma["rounds"]] == \
         [{k: v for k, v in r.items() if k not in timings} for r in mb["rounds"]]
+
+
+def _regions_of(lab, t):
+    m = lab.labeller.region_map(t)
+    return [int(r) for r in np.unique(m[m >= 0])]
+
+
+def _canvas_rgb(page, box, sx, sy):
+    """The canvas's colour at screen point (sx, sy) (device pixel ratio 1)."""
+    return np.array(page.evaluate(f"Array.from(ctx.getImageData({int(sx - box['x'])}, {int(sy - box['y'])}, 1, 1).data)")[:3])
+
+
+def test_clicks_and_strokes_land_on_their_pixel_at_4x_zoom_and_after_a_pan(served_page, dense_copy):
+    """The wheel zooms about the cursor: the image point under it stays, every other point moves 4x
+    as far from it; so a click at a point computed from that alone must record that pixel's region
+    (labels at 32x24 over the scene's 64x48 image). A drag moves the image with the mouse."""
+    p = served_page(dense_copy)
+    lab, page, maps = p.lab, p.page, p.maps
+    s = lab.labeller
+    t = max(s.frames, key=lambda f: len(_regions_of(lab, f)))
+    rmap = s.region_map(t)
+    ids = _regions_of(lab, t)
+    a = max(ids, key=lambda r: (rmap == r).sum())
+    ax, ay = inner_pixel(rmap == a)
+    page.click(f"#frames li[data-frame='{t}']")
+    page.wait_for_function(f"F.frame === {t}")
+    anchor = p.at(ax, ay)  # the screen point of a's pixel centre at the whole frame
+    page.mouse.move(*anchor)
+    page.mouse.wheel(0, -400)  # four notches: 2^(4/2) = 4x
+    page.wait_for_function("canvas.dataset.zoom === '4'")
+
+    def at4(x, y):
+        return anchor[0] + (x - ax) * 4 * p.scale, anchor[1] + (y - ay) * 4 * p.scale
+
+    def inside(pt, margin=2 * p.scale):  # half a pixel at 4x from the canvas's edge
+        return p.box["x"] + margin < pt[0] < p.box["x"] + p.box["width"] - margin and \
+            p.box["y"] + margin < pt[1] < p.box["y"] + p.box["height"] - margin
+
+    ys, xs = np.nonzero(rmap >= 0)
+    near = sorted((abs(x - ax) + abs(y - ay), int(x), int(y)) for x, y in zip(xs, ys) if inside(at4(x, y)))
+    page.keyboard.press("3")
+    page.mouse.click(*anchor)  # under the cursor: still a
+    p.wait_labelled(1)
+    bx, by = next((x, y) for _, x, y in near if rmap[y, x] != a)  # the nearest pixel of another region
+    b = int(rmap[by, bx])
+    before = _canvas_rgb(page, p.box, *at4(bx, by))
+    page.keyboard.press("5")
+    page.mouse.click(*at4(bx, by))
+    p.wait_labelled(2)
+    labels = lab.store.read(t)
+    assert (labels[rmap == a] == 2).all() and (labels[rmap == b] == 4).all()
+    assert ((labels == 2) | (labels == 4)).sum() == (rmap == a).sum() + (rmap == b).sum()  # nothing else
+    colour = np.array(page.evaluate("S.classes[4].colour"))
+    after = _canvas_rgb(page, p.box, *at4(bx, by))
+    assert np.abs(after - colour).sum() < np.abs(before - colour).sum()  # drawn where it was clicked
+
+    # a one-pixel brush dab at 4x paints exactly the pixel under it
+    cx, cy = near[1][1:]  # the step's pixel nearest a's, a's own excepted
+    page.keyboard.press("b")
+    for _ in range(12):
+        page.keyboard.press("[")
+    page.keyboard.press("7")
+    page.mouse.click(*at4(cx, cy))
+    page.wait_for_function("undoStack.length === 3")
+    assert np.argwhere(lab.store.read(t) == 6).tolist() == [[cy, cx]]
+    page.keyboard.press("b")
+
+    # a middle-button drag from the canvas's centre by (centre - d's point) brings d to the centre
+    d = max((r for r in ids if r not in (a, b)), key=lambda r: np.hypot(*np.subtract(inner_pixel(rmap == r), (ax, ay))))
+    dx, dy = inner_pixel(rmap == d)
+    centre = (p.box["x"] + p.box["width"] / 2, p.box["y"] + p.box["height"] / 2)
+    goal = at4(dx, dy)
+    page.mouse.move(*centre)
+    page.mouse.down(button="middle")
+    page.mouse.move(2 * centre[0] - goal[0], 2 * centre[1] - goal[1], steps=4)
+    page.mouse.up(button="middle")
+    page.keyboard.press("8")
+    page.mouse.click(*centre)
+    p.wait_labelled(3)
+    assert (lab.store.read(t)[rmap == d] == 7).all()
+    page.keyboard.press("r")
+    assert page.evaluate("canvas.dataset.zoom") == "1"
+
+
+def test_find_centres_the_next_region_in_the_zoomed_view_and_flashes_it(served_page, dense_copy):
+    p = served_page(dense_copy)
+    lab, page, maps = p.lab, p.page, p.maps
+    t = lab.labeller.frames[0]
+    page.keyboard.press("+")
+    page.keyboard.press("+")  # the cursor is not on the canvas: about the view's centre
+    assert page.evaluate("canvas.dataset.zoom") == "4"
+    centre = (p.box["x"] + p.box["width"] / 2, p.box["y"] + p.box["height"] / 2)
+    for k in range(3):
+        page.keyboard.press("f")
+        r = int(page.evaluate("Number(canvas.dataset.found)"))
+        assert page.evaluate("flash !== null")
+        page.keyboard.press(str(k + 2))
+        page.mouse.click(*centre)  # the view's centre is the found region
+        p.wait_labelled(k + 1)
+        assert (lab.store.read(t)[maps[t] == r] == k + 1).all(), k
+    assert page.evaluate("canvas.dataset.zoom") == "4"
+
+
+def test_the_page_fits_a_laptop_screen(run_copy, browser):
+    """No page scroll at 1280x800 or 800x600: the canvas and the header in sight, the side panel
+    scrolls on its own to the class list and the help."""
+    server, _ = start_in_thread(open_labelling(run_copy))
+    try:
+        for width, height in [(1280, 800), (800, 600)]:
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.goto(server.url)
+            page.wait_for_selector("body[data-ready='1']")
+            size = page.evaluate("[document.documentElement.scrollWidth, document.documentElement.scrollHeight]")
+            assert size[0] <= width and size[1] <= height, (width, height, size)
+
+            def in_view(selector):
+                b = page.locator(selector).bounding_box()
+                return b["x"] >= 0 and b["y"] >= 0 and b["x"] + b["width"] <= width + 0.5 and b["y"] + b["height"] <= height + 0.5
+
+            for selector in ("header", "#canvas", "aside", "#palette li:first-child", "#undo", "#zoom-in"):
+                assert in_view(selector), (width, height, selector)
+            for selector in ("#palette li:last-child", "#help p", "#help dd:last-child"):  # the panel scrolls to them
+                page.locator(selector).scroll_into_view_if_needed()
+                assert in_view(selector) and page.evaluate("[window.scrollX, window.scrollY]") == [0, 0], (width, height, selector)
+            assert page.evaluate("document.querySelector('aside').scrollTop") > 0
+            page.close()
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+def test_undo_survives_a_reload(served_page):
+    p = served_page()
+    lab, page, maps = p.lab, p.page, p.maps
+    t, a, b = _two_regions(lab)
+    page.keyboard.press("3")
+    p.click(*inner_pixel(maps[t] == a))
+    p.wait_labelled(1)
+    page.keyboard.press("5")
+    p.click(*inner_pixel(maps[t] == a))  # a again: 3 -> 5
+    p.click(*inner_pixel(maps[t] == b))
+    p.wait_labelled(2)
+    assert (lab.store.read(t)[maps[t] == a] == 4).all()
+    p.open(reload=True)
+    assert page.evaluate("undoStack.length") == 3 and page.inner_text("#undo") == "undo (3)"
+    page.keyboard.press("z")  # b's click
+    p.wait_labelled(1)
+    page.keyboard.press("z")  # a back to the class before: 3
+    page.wait_for_function("undoStack.length === 1")
+    page.wait_for_function(f"F.labels[{int(np.flatnonzero((maps[t] == a).ravel())[0])}] === 2")
+    labels = lab.store.read(t)
+    assert (labels[maps[t] == a] == 2).all() and (labels[maps[t] == b] == NOT_LABELLED).all()
+    p.open(reload=True)
+    page.keyboard.press("z")
+    p.wait_labelled(0)
+    assert (lab.store.read(t)[maps[t] == a] == NOT_LABELLED).all()
+    assert page.evaluate("undoStack.length") == 0
+    # a server started anew (same address) cannot undo what the old one did: the page drops those
+    p.click(*inner_pixel(maps[t] == b))
+    page.wait_for_function("undoStack.length === 1")
+    port = p.server.server_address[1]
+    p.server.shutdown()
+    p.server.server_close()
+    p.server, _ = start_in_thread(open_labelling(lab.run.path), port=port)
+    p.open(reload=True)
+    assert page.evaluate("undoStack.length") == 0 and page.inner_text("#counter").startswith("1 of")
+
+
+def test_the_image_is_the_scenes_own_with_the_labels_scaled_over_it(served_page, dense_copy):
+    """The run labels at 32x24; the page shows the scene's 64x48 RGB, exactly as the scene loads
+    (lossless PNG), with the regions scaled over it; `h` leaves the bare image, `d` the veil."""
+    import base64
+    import urllib.request
+
+    from semal_plugin.loop.config import source_scene
+
+    p = served_page(dense_copy)
+    lab, page = p.lab, p.page
+    t = lab.labeller.frames[0]
+    source = source_scene(lab.run.read_config())
+    want = source.images[source.train_ids[t]]
+    assert want.shape[:2] == (48, 64) and lab.regions.maps.shape[1:] == (24, 32)
+    png = urllib.request.urlopen(p.server.url + f"api/frame/{t}/image.png").read()
+    served = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(served, want)
+    assert page.evaluate("[F.img.naturalWidth, F.img.naturalHeight, W, H]") == [64, 48, 32, 24]
+
+    def canvas():
+        url = page.evaluate("canvas.toDataURL('image/png')")
+        a = cv2.imdecode(np.frombuffer(base64.b64decode(url.split(",")[1]), np.uint8), cv2.IMREAD_COLOR)
+        return cv2.cvtColor(a, cv2.COLOR_BGR2RGB).astype(int)
+
+    page.keyboard.press("h")  # the bare image
+    shown = canvas()
+    size = shown.shape[1::-1]
+    from_source = np.abs(shown - cv2.resize(want, size, interpolation=cv2.INTER_NEAREST)).mean()
+    from_working = np.abs(shown - cv2.resize(lab.image(t), size, interpolation=cv2.INTER_NEAREST)).mean()
+    assert from_source < 2 and from_working > 2 * from_source, (from_source, from_working)
+    page.keyboard.press("h")
+    outside = np.argwhere(lab.labeller.region_map(t) < 0)[0]  # a pixel outside the step's regions
+    y, x = ((outside + 0.5) * p.scale).astype(int)
+    veiled = canvas()[y, x]
+    page.keyboard.press("d")
+    clear = canvas()[y, x]
+    assert np.array_equal(clear, shown[y, x]) and veiled.sum() < clear.sum()
+    assert veiled.sum() > 0.7 * clear.sum()  # a light veil: the context stays readable

@@ -1,29 +1,39 @@
 // semal-plugin's labelling page: the HTTP API is described in semal_plugin/labelling/server.py,
 // what the page shows and its keys in docs/labelling.md#the-labelling-page.
 // Labels: -2 not labelled yet, -1 void / skip, 0..C-1 class index. Region map: -1 outside the step.
+// Coordinates: labels and regions are at the run's working size W x H ("image pixels"); the frame's
+// RGB comes at the scene's own size and is drawn over the same W x H extent. The view shows the
+// image at `scale` CSS pixels per image pixel times `zoom`, centred on image point (cx, cy).
 "use strict";
 
 const NOT_LABELLED = -2, VOID = -1;
 const OUTLINE = "rgb(255, 0, 255)"; // semal_plugin.tools.export.HIGHLIGHT: no class has it
 const VOID_COLOUR = [40, 40, 40];
+const DIM_ALPHA = 48;          // outside the step's regions: a light veil, the context stays readable
 const PENDING_MS = 1000;       // how long a first digit waits for a second (classes 10 and above)
 const POLL_MS = 1000;          // a labelled step asks this often whether `run --resume` made the next
+const MAX_LEVEL = 8;           // zoom = 2^(level / 2): 1x (the whole frame) .. 16x
+const UNDO_MAX = 500;          // changes kept for undo per run and step
 const TOKEN = document.querySelector("meta[name='semal-token']").content; // writes carry it (server.py)
 const $ = (id) => document.getElementById(id);
 const canvas = $("canvas"), ctx = canvas.getContext("2d");
 const off = document.createElement("canvas"), octx = off.getContext("2d");
 
 let S = null;                  // /api/state
-let W = 0, H = 0, scale = 1;
+let W = 0, H = 0, scale = 1;   // working size; CSS pixels per image pixel at zoom 1
+let level = 0, zoom = 1, cx = 0, cy = 0; // the view: zoom over `scale`, its centre in image pixels
 let pos = 0;                   // index into S.frames
-let F = null;                  // the current frame: {frame, name, regions, labels, img, open, outline, found}
+let F = null;                  // the current frame: {frame, name, regions, labels, img, open, outline, found, dirty}
 let value = 0;                 // the class a click gives (-1 = void / skip)
 let brushMode = false, hover = -1;
+let dim = true, showLabels = true; // veil outside the step (d); fills and outlines (h)
 let painting = null, last = null; // a brush stroke: the pixels so far, the last point (image coordinates)
+let panning = null;            // {x, y}: a drag that moves the view (middle button, or with space held)
+let spaceDown = false, spaceUsed = false;
 let pending = null;            // {digits, timer}: a first digit that a second may extend (10 and above)
 let flash = null;              // {x, y, r, start}: the region "find" points at
 let pollTimer = null;
-const undoStack = [];
+let undoStack = [];            // edit ids, newest last; kept per run and step in localStorage
 let queue = Promise.resolve();
 
 function decode(b64, Type) {
@@ -216,15 +226,58 @@ function buildFrames() {
   });
 }
 
+// ---- the view: fit, zoom about a point, pan --------------------------------------------------
+
 function fitScale() {
-  const top = canvas.getBoundingClientRect().top + window.scrollY;
-  const room = Math.max(200, window.innerWidth - 340), tall = Math.max(150, window.innerHeight - top - 32);
-  scale = Math.max(1, Math.min(room / W, tall / H));
-  canvas.width = Math.round(W * scale);
-  canvas.height = Math.round(H * scale);
+  const stage = $("stage"), dpr = window.devicePixelRatio || 1;
+  scale = Math.max(0.05, Math.min(stage.clientWidth / W, stage.clientHeight / H));
+  canvas.style.width = `${W * scale}px`;
+  canvas.style.height = `${H * scale}px`;
+  canvas.width = Math.max(1, Math.round(W * scale * dpr));
+  canvas.height = Math.max(1, Math.round(H * scale * dpr));
   canvas.dataset.scale = scale;
-  if (F) F.outline = outline(F.regions, F.open);
 }
+
+// the image point at the view's top-left corner
+const originX = () => cx - W / (2 * zoom), originY = () => cy - H / (2 * zoom);
+
+// Zoom 1 shows the whole frame; zoomed in, the view's centre stays on the image (so "find" can
+// centre a region at the border).
+function setView(l, x, y) {
+  level = Math.min(MAX_LEVEL, Math.max(0, l));
+  zoom = 2 ** (level / 2);
+  if (level === 0) { cx = W / 2; cy = H / 2; }
+  else { cx = Math.min(W, Math.max(0, x)); cy = Math.min(H, Math.max(0, y)); }
+  canvas.dataset.zoom = zoom;
+  $("zoom-fit").textContent = `${zoom < 10 ? zoom.toFixed(1) : Math.round(zoom)}x`;
+  canvas.classList.toggle("zoomed", level > 0);
+  draw();
+  placeCursor();
+}
+
+// Zoom by `dl` levels (2 levels = 2x) keeping the image point under CSS point (px, py) of the
+// canvas where it is; without a point, about the view's centre.
+function zoomAt(dl, px, py) {
+  if (px === undefined) { px = W * scale / 2; py = H * scale / 2; }
+  const k0 = scale * zoom, ix = originX() + px / k0, iy = originY() + py / k0;
+  const l = Math.min(MAX_LEVEL, Math.max(0, level + dl)), z = 2 ** (l / 2), k = scale * z;
+  setView(l, ix - px / k + W / (2 * z), iy - py / k + H / (2 * z));
+}
+
+function zoomKey(dl) {
+  if (cursorPt) zoomAt(dl, (cursorPt.x - originX()) * scale * zoom, (cursorPt.y - originY()) * scale * zoom);
+  else zoomAt(dl);
+}
+
+function panBy(dx, dy) {  // CSS pixels: the image moves with the drag
+  if (level === 0) return;
+  const k = scale * zoom;
+  setView(level, cx - dx / k, cy - dy / k);
+}
+
+const resetView = () => setView(0, W / 2, H / 2);
+
+// ---- drawing -------------------------------------------------------------------------------
 
 // Regions of the step with a pixel not labelled yet: these are outlined, the others filled.
 function openRegions(regions, labels) {
@@ -233,18 +286,19 @@ function openRegions(regions, labels) {
   return open;
 }
 
+// the outlines of the open regions, in image pixels (drawn under the view's transform)
 function outline(regions, open) {
-  const p = new Path2D(), s = scale;
+  const p = new Path2D();
   const isOpen = (r) => r >= 0 && open.has(r);
   for (let y = 0; y < H; y++) {
     for (let x = 0; x < W; x++) {
       const r = regions[y * W + x];
       const right = x + 1 < W ? regions[y * W + x + 1] : -1;
       const below = y + 1 < H ? regions[(y + 1) * W + x] : -1;
-      if (r !== right && (isOpen(r) || isOpen(right))) { p.moveTo((x + 1) * s, y * s); p.lineTo((x + 1) * s, (y + 1) * s); }
-      if (r !== below && (isOpen(r) || isOpen(below))) { p.moveTo(x * s, (y + 1) * s); p.lineTo((x + 1) * s, (y + 1) * s); }
-      if (isOpen(r) && x === 0) { p.moveTo(0, y * s); p.lineTo(0, (y + 1) * s); }
-      if (isOpen(r) && y === 0) { p.moveTo(x * s, 0); p.lineTo((x + 1) * s, 0); }
+      if (r !== right && (isOpen(r) || isOpen(right))) { p.moveTo(x + 1, y); p.lineTo(x + 1, y + 1); }
+      if (r !== below && (isOpen(r) || isOpen(below))) { p.moveTo(x, y + 1); p.lineTo(x + 1, y + 1); }
+      if (isOpen(r) && x === 0) { p.moveTo(0, y); p.lineTo(0, y + 1); }
+      if (isOpen(r) && y === 0) { p.moveTo(x, 0); p.lineTo(x + 1, 0); }
     }
   }
   return p;
@@ -254,19 +308,19 @@ function setLabels(labels) {
   F.labels = labels;
   F.open = openRegions(F.regions, labels);
   F.outline = outline(F.regions, F.open);
+  F.dirty = true;
 }
 
-function draw() {
-  if (!F || !F.img.complete) return;
-  ctx.imageSmoothingEnabled = true;
-  ctx.drawImage(F.img, 0, 0, canvas.width, canvas.height);
+// what lies over the image, one RGBA pixel per image pixel (scaled up by nearest neighbour)
+function renderOverlay() {
   const od = octx.createImageData(W, H), d = od.data;
   const paintColour = classColour(value);
   for (let i = 0; i < W * H; i++) {
     const r = F.regions[i], l = F.labels[i], o = 4 * i;
     let c = null, a = 0;
-    if (r < 0) { c = [0, 0, 0]; a = 80; }  // outside the step: dimmed, still recognisable
-    else if (painting && painting.has(i)) { c = paintColour; a = 220; }
+    if (painting && painting.has(i)) { c = paintColour; a = 220; }
+    else if (!showLabels) continue;
+    else if (r < 0) { if (dim) { c = [0, 0, 0]; a = DIM_ALPHA; } }
     else if (l >= 0) { c = S.classes[l].colour; a = 160; }
     else if (l === VOID) { c = VOID_COLOUR; a = 200; }
     else if (r === hover) { c = [255, 255, 255]; a = 60; }
@@ -274,31 +328,55 @@ function draw() {
   }
   off.width = W; off.height = H;
   octx.putImageData(od, 0, 0);
+  F.dirty = false;
+}
+
+function redraw() {  // after a change of what the overlay shows
+  if (F) F.dirty = true;
+  draw();
+}
+
+function draw() {
+  if (!F || !F.img.complete) return;
+  const sx = canvas.width / W * zoom, sy = canvas.height / H * zoom;
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
+  ctx.fillStyle = "#111";
+  ctx.fillRect(0, 0, canvas.width, canvas.height);
+  ctx.setTransform(sx, 0, 0, sy, -originX() * sx, -originY() * sy);
+  // the scene's own pixels: smoothed while small, crisp once one covers 4 device pixels or more
+  ctx.imageSmoothingEnabled = sx * W / F.img.naturalWidth < 4;
+  ctx.imageSmoothingQuality = "high";
+  ctx.drawImage(F.img, 0, 0, W, H);
+  if (F.dirty) renderOverlay();
   ctx.imageSmoothingEnabled = false;
-  ctx.drawImage(off, 0, 0, canvas.width, canvas.height);
-  ctx.strokeStyle = OUTLINE;
-  ctx.lineWidth = Math.max(1, Math.min(2, scale / 3));
-  ctx.stroke(F.outline);
-  drawFlash();
+  ctx.drawImage(off, 0, 0, W, H);
+  if (showLabels) {
+    ctx.strokeStyle = OUTLINE;
+    ctx.lineWidth = Math.max(1, Math.min(2, sx / 3)) / sx;
+    ctx.stroke(F.outline);
+  }
+  drawFlash(sx);
+  ctx.setTransform(1, 0, 0, 1, 0, 0);
 }
 
 // "find": rings that close in on the region, so a region of a few pixels is seen at once.
-function drawFlash() {
+function drawFlash(sx) {
   if (!flash) return;
   const t = (performance.now() - flash.start) / 1200;
   if (t >= 1) { flash = null; return; }
-  const x = flash.x * scale, y = flash.y * scale, inner = flash.r * scale + 6;
-  const rad = inner + (1 - Math.min(1, t * 1.6)) * Math.max(canvas.width, canvas.height) / 3;
+  const inner = flash.r + 6 / sx;
+  const rad = inner + (1 - Math.min(1, t * 1.6)) * Math.max(W, H) / (3 * zoom);
   for (const [colour, width] of [["#000", 5], ["#fff", 2]]) {
     ctx.beginPath();
-    ctx.arc(x, y, rad, 0, 2 * Math.PI);
+    ctx.arc(flash.x, flash.y, rad, 0, 2 * Math.PI);
     ctx.strokeStyle = colour;
-    ctx.lineWidth = width;
+    ctx.lineWidth = width / sx;
     ctx.stroke();
   }
   requestAnimationFrame(draw);
 }
 
+// A new frame opens whole (zoom 1); the same frame, reloaded, keeps the view.
 async function show(i) {
   pos = (i + S.frames.length) % S.frames.length;
   const t = S.frames[pos].frame;
@@ -307,16 +385,43 @@ async function show(i) {
   const loaded = new Promise((ok, bad) => { img.onload = ok; img.onerror = () => bad(new Error("the frame image did not load")); });
   img.src = `/api/frame/${t}/image.png`;
   await loaded;
-  F = { frame: t, name: j.name, regions: decode(j.regions, Int32Array), img, found: null };
+  const same = F && F.frame === t;
+  F = { frame: t, name: j.name, regions: decode(j.regions, Int32Array), img, found: same ? F.found : null };
   setLabels(decode(j.labels, Int16Array));
   history.replaceState(null, "", `#frame=${t}`);
   $("where").textContent = `step ${S.step} \u00b7 frame ${pos + 1} of ${S.frames.length} (${j.name})`;
   updateCounts(S.counts);
-  draw();
+  if (same) draw(); else resetView();
+}
+
+// ---- undo, kept per run and step in this browser -------------------------------------------
+
+const undoKey = () => `semal-plugin:undo:${S.run}:${S.step}`;
+function storedUndo() {
+  try {
+    const a = JSON.parse(localStorage.getItem(undoKey()) || "[]");
+    return Array.isArray(a) ? a.filter((e) => typeof e === "string") : [];
+  } catch (e) { return undoStack.slice(); }  // storage off: this tab's own list
+}
+function keepUndo(stack) {
+  undoStack = stack.slice(-UNDO_MAX);
+  try { localStorage.setItem(undoKey(), JSON.stringify(undoStack)); } catch (e) { /* storage off */ }
+  $("undo").textContent = undoStack.length ? `undo (${undoStack.length})` : "undo";
+}
+// Read, change, write: another tab of this browser on the same step adds to the same list.
+const pushUndo = (edit) => keepUndo(storedUndo().concat([edit]));
+function forgetOtherSteps() {
+  const prefix = `semal-plugin:undo:${S.run}:`;
+  try {
+    for (let i = localStorage.length - 1; i >= 0; i--) {
+      const key = localStorage.key(i);
+      if (key.startsWith(prefix) && key !== undoKey()) localStorage.removeItem(key);
+    }
+  } catch (e) { /* storage off */ }
 }
 
 function answer(j) {
-  if (j.edit) undoStack.push(j.edit);
+  if (j.edit) pushUndo(j.edit);
   updateCounts(j.counts);
   if (F && j.frame === F.frame) {
     setLabels(decode(j.labels, Int16Array));
@@ -324,10 +429,11 @@ function answer(j) {
   }
 }
 
-// cursor: the chosen class beside it, the brush's size around it, what is under it
+// ---- the cursor: the chosen class beside it, the brush's size around it, what is under it ---
+
 function imagePoint(ev) {
   const rect = canvas.getBoundingClientRect();
-  return { x: (ev.clientX - rect.left) * W / rect.width, y: (ev.clientY - rect.top) * H / rect.height };
+  return { x: originX() + (ev.clientX - rect.left) / rect.width * W / zoom, y: originY() + (ev.clientY - rect.top) / rect.height * H / zoom };
 }
 
 function pixelOf(pt) {
@@ -348,9 +454,10 @@ function placeCursor() {
   tag.hidden = !cursorPt;
   ring.hidden = !(cursorPt && brushMode);
   if (!cursorPt) return;
-  const cx = cursorPt.x * scale, cy = cursorPt.y * scale;
-  tag.style.left = `${Math.min(cx + 18, canvas.width - tag.offsetWidth)}px`;
-  tag.style.top = `${cy + 18 + tag.offsetHeight > canvas.height ? cy - 18 - tag.offsetHeight : cy + 18}px`;
+  const k = scale * zoom, cw = W * scale, ch = H * scale;
+  const px = (cursorPt.x - originX()) * k, py = (cursorPt.y - originY()) * k;
+  tag.style.left = `${Math.max(0, Math.min(px + 18, cw - tag.offsetWidth))}px`;
+  tag.style.top = `${py + 18 + tag.offsetHeight > ch ? Math.max(0, py - 18 - tag.offsetHeight) : py + 18}px`;
   const p = pixelOf(cursorPt);
   let here = "";
   if (p >= 0 && F) {
@@ -360,9 +467,9 @@ function placeCursor() {
   tag.querySelector(".here").textContent = here;
   if (brushMode) {
     // the brush covers the pixels within sqrt(r^2 + r) of the one under the cursor (brushAt)
-    const size = (2 * radius() + 1) * scale;
-    const px = (Math.floor(cursorPt.x) + 0.5) * scale, py = (Math.floor(cursorPt.y) + 0.5) * scale;
-    Object.assign(ring.style, { width: `${size}px`, height: `${size}px`, left: `${px - size / 2}px`, top: `${py - size / 2}px` });
+    const size = (2 * radius() + 1) * k;
+    const rx = (Math.floor(cursorPt.x) + 0.5 - originX()) * k, ry = (Math.floor(cursorPt.y) + 0.5 - originY()) * k;
+    Object.assign(ring.style, { width: `${size}px`, height: `${size}px`, left: `${rx - size / 2}px`, top: `${ry - size / 2}px` });
   }
 }
 
@@ -382,6 +489,13 @@ function strokeTo(pt) {
 }
 
 canvas.addEventListener("mousedown", (ev) => {
+  if (ev.button === 1 || (ev.button === 0 && spaceDown)) {  // a drag that moves the view
+    ev.preventDefault();
+    panning = { x: ev.clientX, y: ev.clientY };
+    spaceUsed = true;
+    canvas.classList.add("panning");
+    return;
+  }
   if (ev.button !== 0) return;
   endPending();  // a click ends a pending digit and gives the class already chosen
   const pt = imagePoint(ev), p = pixelOf(pt);
@@ -390,7 +504,7 @@ canvas.addEventListener("mousedown", (ev) => {
     painting = new Set();
     last = pt;
     brushAt(Math.floor(pt.x), Math.floor(pt.y));
-    draw();
+    redraw();
     return;
   }
   const region = F.regions[p];
@@ -399,34 +513,50 @@ canvas.addEventListener("mousedown", (ev) => {
   enqueue(async () => answer(await api("/api/label", { frame, region, value: v, step })));
 });
 
+window.addEventListener("mousemove", (ev) => {
+  if (!panning) return;
+  panBy(ev.clientX - panning.x, ev.clientY - panning.y);
+  panning = { x: ev.clientX, y: ev.clientY };
+});
+
 canvas.addEventListener("mousemove", (ev) => {
   if (!F) return;
   const pt = imagePoint(ev), p = pixelOf(pt);
   cursorPt = pt;
   placeCursor();
-  if (painting) { strokeTo(pt); draw(); return; }
+  if (painting) { strokeTo(pt); redraw(); return; }
   const r = p >= 0 ? F.regions[p] : -1;
-  if (r !== hover) { hover = r; draw(); }
+  if (r !== hover) { hover = r; redraw(); }
 });
 
 canvas.addEventListener("mouseleave", () => {
   cursorPt = null;
   placeCursor();
-  if (hover !== -1) { hover = -1; draw(); }
+  if (hover !== -1) { hover = -1; redraw(); }
 });
 
+// the wheel zooms about the cursor (100 units, one notch of most mice, = 2^(1/2))
+canvas.addEventListener("wheel", (ev) => {
+  ev.preventDefault();
+  const unit = ev.deltaMode === 1 ? 33 : ev.deltaMode === 2 ? 400 : 1;
+  const rect = canvas.getBoundingClientRect();
+  zoomAt(-ev.deltaY * unit / 100, ev.clientX - rect.left, ev.clientY - rect.top);
+}, { passive: false });
+
 window.addEventListener("mouseup", () => {
+  if (panning) { panning = null; canvas.classList.remove("panning"); return; }
   if (!painting) return;
   const pixels = Array.from(painting), frame = F.frame, v = value, step = S.step;
   painting = null;
   last = null;
-  if (!pixels.length) { draw(); return; }
+  if (!pixels.length) { redraw(); return; }
   enqueue(async () => answer(await api("/api/label", { frame, pixels, value: v, step })));
 });
 
 function undo() {
-  const edit = undoStack.pop();
-  if (!edit) { showError(new Error("nothing to undo (undo covers this tab's changes since the page loaded)")); return; }
+  const stack = storedUndo(), edit = stack.pop();
+  if (!edit) { showError(new Error("nothing to undo (undo covers this browser's changes to this step since the server started)")); return; }
+  keepUndo(stack);
   enqueue(async () => {
     const j = await api("/api/undo", { edit, step: S.step });
     const i = S.frames.findIndex((f) => f.frame === j.frame);
@@ -439,6 +569,18 @@ function setMode(brush) {
   brushMode = brush;
   $("mode").textContent = brush ? "mode: brush" : "mode: click";
   placeCursor();
+}
+
+function setDim(on) {
+  dim = on;
+  $("dim").setAttribute("aria-pressed", String(on));
+  redraw();
+}
+
+function setShowLabels(on) {
+  showLabels = on;
+  $("labels").setAttribute("aria-pressed", String(on));
+  redraw();
 }
 
 function nextOpenFrame() {
@@ -456,7 +598,8 @@ function nextOpen() {
 }
 
 // The next unlabelled region in reading order (this frame's, then the next frame's with
-// regions left): brought into view and flashed.
+// regions left): flashed, and centred in the view when zoomed in. The point is the region's
+// pixel nearest its centroid, so it lies inside the region even where the region is not convex.
 function findHere() {
   const order = [], seen = new Set();
   for (let i = 0; i < W * H; i++) {
@@ -467,12 +610,18 @@ function findHere() {
   const r = order[(order.indexOf(F.found) + 1) % order.length];
   let n = 0, sx = 0, sy = 0;
   for (let i = 0; i < W * H; i++) if (F.regions[i] === r) { n++; sx += i % W; sy += Math.floor(i / W); }
+  const mx = sx / n, my = sy / n;
+  let best = -1, bestD = Infinity;
+  for (let i = 0; i < W * H; i++) {
+    if (F.regions[i] !== r) continue;
+    const d = (i % W - mx) ** 2 + (Math.floor(i / W) - my) ** 2;
+    if (d < bestD) { bestD = d; best = i; }
+  }
   F.found = r;
-  flash = { x: sx / n + 0.5, y: sy / n + 0.5, r: Math.sqrt(n / Math.PI), start: performance.now() };
+  flash = { x: best % W + 0.5, y: Math.floor(best / W) + 0.5, r: Math.sqrt(n / Math.PI), start: performance.now() };
   canvas.dataset.found = r;
-  const top = canvas.getBoundingClientRect().top + flash.y * scale;
-  if (top < 0 || top > window.innerHeight) window.scrollBy({ top: top - window.innerHeight / 2 });
-  draw();
+  if (level > 0) setView(level, flash.x, flash.y);
+  else draw();
   return true;
 }
 
@@ -481,11 +630,18 @@ function findNext() {
   if (findHere()) return;
   const i = nextOpenFrame();
   if (i < 0) { showError(new Error("every region of this step is labelled")); return; }
-  enqueue(async () => { await show(i); findHere(); });
+  const l = level;  // the next frame opens at the zoom "find" was asked at
+  enqueue(async () => { await show(i); setView(l, W / 2, H / 2); findHere(); });
 }
 
 function isTyping(target) {
   return target instanceof HTMLTextAreaElement || (target instanceof HTMLInputElement && target.type === "text");
+}
+
+// Arrows move the view while zoomed in; at the whole frame left / right turn frames.
+function arrow(dx, dy, frameStep) {
+  if (level > 0) panBy(-dx * W * scale / 4, -dy * H * scale / 4);
+  else if (frameStep) enqueue(() => show(pos + frameStep));
 }
 
 window.addEventListener("keydown", (ev) => {
@@ -495,12 +651,19 @@ window.addEventListener("keydown", (ev) => {
   if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
   if (/^[0-9]$/.test(k)) { ev.preventDefault(); digit(Number(k)); return; }
   if (k === "Enter" && pending) { ev.preventDefault(); endPending(); return; }
+  if (k === " ") {  // held: a drag moves the view; tapped: the next frame with regions left (on release)
+    ev.preventDefault();
+    if (document.activeElement instanceof HTMLElement && document.activeElement !== document.body) document.activeElement.blur();
+    if (!ev.repeat && !spaceDown) { spaceDown = true; spaceUsed = false; canvas.classList.add("grab"); }
+    return;
+  }
   const actions = {
     x: () => { endPending(); choose(VOID); }, b: () => setMode(!brushMode), z: undo, u: undo, f: findNext,
     Escape: endPending, "/": () => $("filter").focus(),
-    n: () => enqueue(() => show(pos + 1)), ArrowRight: () => enqueue(() => show(pos + 1)),
-    p: () => enqueue(() => show(pos - 1)), ArrowLeft: () => enqueue(() => show(pos - 1)),
-    " ": nextOpen,
+    n: () => enqueue(() => show(pos + 1)), p: () => enqueue(() => show(pos - 1)),
+    ArrowRight: () => arrow(1, 0, 1), ArrowLeft: () => arrow(-1, 0, -1), ArrowUp: () => arrow(0, -1, 0), ArrowDown: () => arrow(0, 1, 0),
+    "+": () => zoomKey(2), "=": () => zoomKey(2), "-": () => zoomKey(-2), r: resetView,
+    d: () => setDim(!dim), h: () => setShowLabels(!showLabels),
     "[": () => { setRadius(radius() - 1); placeCursor(); },
     "]": () => { setRadius(radius() + 1); placeCursor(); },
   };
@@ -510,6 +673,13 @@ window.addEventListener("keydown", (ev) => {
     if (document.activeElement instanceof HTMLElement && document.activeElement !== document.body) document.activeElement.blur();
     actions[k]();
   }
+});
+
+window.addEventListener("keyup", (ev) => {
+  if (ev.key !== " " || !spaceDown) return;
+  spaceDown = false;
+  canvas.classList.remove("grab");
+  if (!spaceUsed && !isTyping(ev.target)) nextOpen();
 });
 
 $("filter").addEventListener("input", applyFilter);
@@ -533,7 +703,13 @@ $("next-open").addEventListener("click", nextOpen);
 $("find").addEventListener("click", findNext);
 $("undo").addEventListener("click", undo);
 $("mode").addEventListener("click", () => setMode(!brushMode));
-window.addEventListener("resize", () => { fitScale(); draw(); });
+$("zoom-in").addEventListener("click", () => zoomAt(2));
+$("zoom-out").addEventListener("click", () => zoomAt(-2));
+$("zoom-fit").addEventListener("click", resetView);
+$("dim").addEventListener("click", () => setDim(!dim));
+$("labels").addEventListener("click", () => setShowLabels(!showLabels));
+// the canvas takes the room the layout leaves it (the header wraps, the done box comes and goes)
+new ResizeObserver(() => { if (S) { fitScale(); draw(); placeCursor(); } }).observe($("stage"));
 // Another tab may have labelled meanwhile, or `run --resume` made the next step: coming back
 // to this tab shows what is saved.
 window.addEventListener("focus", () => enqueue(async () => {
@@ -548,10 +724,10 @@ async function start() {
   const before = S ? S.step : null;
   S = await api("/api/state");
   W = S.width; H = S.height;
-  if (before !== null && before !== S.step) {
-    undoStack.length = 0;  // edits of the old step are gone
-    $("done").dataset.step = "";
-  }
+  if (before !== null && before !== S.step) $("done").dataset.step = "";
+  forgetOtherSteps();  // the changes of other steps cannot be undone any more
+  // and those an earlier start of the server made: it no longer knows them
+  keepUndo(storedUndo().filter((e) => e.startsWith(`${S.edits}-`)));
   buildPalette();
   buildFrames();
   applyFilter();
