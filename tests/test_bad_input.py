@@ -418,6 +418,30 @@ def _room_with_other_images(ctx: Ctx) -> Path:
     return scene
 
 
+def _suite(*extra, prepare=None):
+    """`suite` into ctx.tmp/suite (after `prepare(ctx, suite_dir)`); SCENE in `extra` is the tiny room,
+    RUN (or RUN/...) a copy of the finished run."""
+    def make(ctx: Ctx):
+        out = ctx.tmp / "suite"
+        run = ctx.run_copy() if any("RUN" in str(a) for a in extra) else None
+        if prepare is not None:
+            prepare(ctx, out)
+        args = [str(a).replace("SCENE", str(ctx.scene)).replace("RUN", str(run)) for a in extra]
+        if "--output" not in args:
+            args += ["--output", out]
+        return ["suite", "--model", "hash_grid", "--preset", "tiny", "--rounds", "2", "--superpixels", "20", "--no-progress",
+                "--strategies", "random", *args], out if run is None else run
+
+    return make
+
+
+def _stored_suite(ctx: Ctx, out: Path):
+    """A suite started on the tiny room (as 'a') and room 0, with 'a' its development scene."""
+    from semal_plugin.experiments.suite import parse_scenes, write_suite_config
+
+    write_suite_config(out, parse_scenes([f"a=replica:{ctx.scene}", "room:0"]), ["a"])
+
+
 CASES = [
     # scenes: poses that are no rigid transform, incomplete frames, mixed depth encodings
     Case("pose-zeros", lambda c: _traj_line(c, 3, np.zeros((4, 4))), "line 4 (frame 3)"),
@@ -620,6 +644,23 @@ CASES = [
     Case("view-labels-with-round", _on_run(lambda r: None, "view", "--labels", "RUN", "--round", "1"), "--round goes with --run"),
     Case("label-import-unselected-frame", _on_person(_label_pngs(_png_of_unselected_frame), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "has no regions to label in step 0"),
+    # suite: the scene suite
+    Case("suite-unknown-scene", _suite("--scenes", "replica:SCENE", "kitchen:SCENE"), "--scenes: unknown scene 'kitchen:"),
+    Case("suite-scene-path-missing", _suite("--scenes", "replica:/nonexistent/scene"), "--scenes replica:/nonexistent/scene: /nonexistent/scene does not exist"),
+    Case("suite-scene-twice", _suite("--scenes", "replica:SCENE", "b=replica:SCENE"), "--scenes lists one scene twice: b=replica:"),
+    Case("suite-development-not-a-scene", _suite("--scenes", "replica:SCENE", "--development", "office"),
+         "--development office: not a scene of this suite"),
+    Case("suite-resumed-other-development", _suite("--development", "room0", prepare=_stored_suite),
+         "--development contradicts the suite in"),
+    Case("suite-resumed-drops-a-scene", _suite("--scenes", "a=replica:SCENE", prepare=_stored_suite),
+         "--scenes leaves out the scene 'room0' (room:0) of the suite in"),
+    Case("suite-config-not-json", _suite(prepare=lambda ctx, out: (out.mkdir(), (out / "suite-config.json").write_text("{"))),
+         "suite-config.json is not a suite's config"),
+    Case("suite-output-a-run", _suite("--scenes", "replica:SCENE", "--output", "RUN"), "holds a run (config.json), not a suite"),
+    Case("suite-output-a-file", _suite("--scenes", "replica:SCENE", "--output", "RUN/config.json"), "config.json: is a file, not a suite directory"),
+    Case("suite-output-a-compare-sweep", _suite("--scenes", "replica:SCENE", prepare=lambda ctx, out: (out / "runs").mkdir(parents=True)),
+         "holds a compare sweep (runs/, reduction.json), not a suite"),
+    Case("suite-option-for-every-scene", _suite("--scenes", "replica:SCENE", "--strategies", "random", "maxmn"), "unknown strategy 'maxmn'"),
 ]
 
 
