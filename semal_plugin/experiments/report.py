@@ -611,7 +611,7 @@ def _labels_cell(e: dict) -> tuple[str, str]:
 
 def suite_md(report: dict) -> str:
     boot = report["bootstrap"]
-    counts = ", ".join(f"{v} for {k} seeds" for k, v in boot["distinct_resamples"].items())
+    counts = ", ".join(f"{v} for {k} seed{'' if k == '1' else 's'}" for k, v in boot["distinct_resamples"].items())
     lines = [
         f"# Scene suite: labels to match {display(BASELINE)} and the area under the curve",
         "",
