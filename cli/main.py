@@ -63,9 +63,9 @@ class Suite(SuiteConfig):
     from the development ones (docs/results.md#the-scene-suite)."""
 
     scenes: list[str] = field(default_factory=lambda: list(DEFAULT_SCENES))
-    """the suite's scenes, each a compare sweep in OUT/<scene>/: room:N (built-in room of scene seed N), void:N or void (the void room), replica:PATH, scannet:PATH, nerfstudio:PATH; NAME=SPEC names the folder (default: room0, void0, the path's folder name); a resumed suite keeps its stored scenes and may add some"""
+    """the suite's scenes, each a compare sweep in OUT/<scene>/: room:N (built-in room of scene seed N), void:N or void (the void room), replica:PATH, scannet:PATH, nerfstudio:PATH; NAME=SPEC names the folder (else room0, void0, the path's folder name); a resumed suite keeps its stored scenes and may add some"""
     development: list[str] = field(default_factory=list)
-    """the scenes (names or specs) on which settings were chosen: reported as development (in-sample), every other scene as held out; stored when the suite starts, a resumed suite refuses another list (default: none)"""
+    """the scenes (names or specs) on which settings were chosen: reported as development (in-sample), every other scene as held out; stored when the suite starts, a resumed suite refuses another list; none given: every scene is held out"""
     scene_frames: int | None = None
     """frames on the camera loop of the built-in rooms (room:N, void:N; default 150 = 30 training frames); scenes read from disk keep their own"""
     strategy: tyro.conf.Suppress[str] = "maxmin"
@@ -212,8 +212,41 @@ def _scan_model(argv: list[str]) -> tuple[str | None, str | None]:
     p = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     p.add_argument("--model")
     p.add_argument("--preset")
+    p.add_argument("--resume")
     known, _ = p.parse_known_args(argv)
+    if known.resume is not None and known.model is None:  # a resumed run's model types its --model-config.* flags
+        stored = _stored_model(Path(known.resume))
+        if stored is not None:
+            return stored
     return known.model, known.preset
+
+
+def _stored_model(run: Path) -> tuple[str, str] | None:
+    """(model, preset) of the run directory `run`, or None where its config.json does not say
+    (resume_config names that problem once tyro has parsed)."""
+    try:
+        stored = json.loads((run / "config.json").read_text())
+        model, preset = stored["model"], stored.get("preset", RunConfig.preset)
+        get_adapter(model)
+    except Exception:  # noqa: BLE001 - any unreadable config is named later, by resume_config
+        return None
+    return (model, preset) if isinstance(model, str) and isinstance(preset, str) else None
+
+
+def check_model_options(argv: list[str]) -> None:
+    """With --resume: every --model-config.X given is an option of the run's model (one sentence,
+    not tyro's usage text, for an option of another model's)."""
+    if argv[:1] != ["run"] or "--resume" not in argv:
+        return
+    model, _ = _scan_model(argv)
+    if model is None:
+        return
+    options = {f.name for f in dataclasses.fields(get_adapter(model).config_class)}
+    for token in argv:
+        if token.startswith("--model-config."):
+            name = token.split("=")[0].removeprefix("--model-config.").replace("-", "_")
+            if name not in options:
+                raise InputError(f"--model-config.{name.replace('_', '-')} is not an option of model '{model}', which the resumed run trains")
 
 
 def with_model_config(cls: type, model: str | None, preset: str | None) -> type:
@@ -264,15 +297,25 @@ def given_fields(argv: list[str]) -> set[str]:
     return names
 
 
-def resume_config(cmd: Run, given: set[str]) -> RunConfig:
+def resume_config(cmd: Run, given: set[str]) -> tuple[RunConfig, object]:
     """The stored config of the run in cmd.resume, with what resuming may change (the
-    controller's RESUMABLE); a flag that contradicts the stored run is refused by name."""
+    controller's RESUMABLE); a flag that contradicts the stored run is refused by name. Second: the
+    model config of the next round's field where the flags name a trained field to load (the
+    adapter's `field_source_option`, nerfstudio's --model-config.nerfstudio-config), else None:
+    the stored model config with every --model-config.X given, for that round only."""
     from semal_plugin.loop.controller import RESUMABLE, resumed
     from semal_plugin.loop.rundir import RunDir
 
     rd = RunDir(cmd.resume)
     rd.require()
     stored = rd.read_config()
+    source = getattr(get_adapter(stored.model), "field_source_option", None)
+    round_field = None
+    if source is not None and f"model_config.{source}" in given:
+        changed = {n.removeprefix("model_config."): getattr(cmd.model_config, n.removeprefix("model_config."))
+                   for n in given if n.startswith("model_config.")}
+        round_field = dataclasses.replace(stored.model_config, **changed)
+        given = {n for n in given if not n.startswith("model_config")}
     options = {f.name for f in dataclasses.fields(RunConfig)} - {"model_config"}
     for name in sorted(given - {"resume", *RESUMABLE}):
         if name.startswith("model_config."):  # one option of the model's config: named alone, not the whole config
@@ -287,7 +330,7 @@ def resume_config(cmd: Run, given: set[str]) -> RunConfig:
                 f"--{name.replace('_', '-')} contradicts the run in {cmd.resume} (stored: {was}); with --resume only "
                 "--rounds (more rounds), --device, --no-progress and --allow-partial may be given"
             )
-    return resumed(
+    config = resumed(
         stored,
         output=cmd.resume,
         rounds=cmd.rounds if "rounds" in given else stored.rounds,
@@ -295,6 +338,7 @@ def resume_config(cmd: Run, given: set[str]) -> RunConfig:
         progress=cmd.progress,
         allow_partial=cmd.allow_partial,
     )
+    return config, round_field
 
 
 def handle(cmd, argv: list[str]) -> int:
@@ -302,8 +346,8 @@ def handle(cmd, argv: list[str]) -> int:
     if isinstance(cmd, Run):
         from semal_plugin.loop.controller import run
 
-        cfg = _run_config(cmd) if cmd.resume is None else resume_config(cmd, given_fields(argv))
-        out = run(cfg, resume=cmd.resume is not None, console=console)
+        cfg, round_field = (_run_config(cmd), None) if cmd.resume is None else resume_config(cmd, given_fields(argv))
+        out = run(cfg, resume=cmd.resume is not None, console=console, field_config=round_field)
         console.print(f"run directory: [bold]{out}[/]")
     elif isinstance(cmd, Compare):
         from semal_plugin.experiments.compare import compare
@@ -363,6 +407,7 @@ def main(argv: list[str] | None = None) -> None:
     if argv[:1] == ["export"] and len(argv) > 1 and argv[1].startswith("--") and argv[1] not in ("--help", "-h"):
         argv = ["export", "selection", *argv[1:]]  # `semal-plugin export --run DIR` exports the selection
     try:
+        check_model_options(argv)
         cmd = tyro.cli(command_type(argv), args=argv, prog="semal-plugin", config=(tyro.conf.OmitSubcommandPrefixes,))
         code = handle(cmd, argv)
     except InputError as e:
