@@ -1,8 +1,10 @@
 """The labelling page in a real browser (Debian's chromium driven by playwright): label by clicks,
 a brush stroke and undo, reload, and the saved label maps are exactly what was clicked; a click
 ends a pending digit, keys work after the brush slider, a one-move drag paints its whole segment,
-"find" walks the unlabelled regions, the choice survives a reload, and the page follows the run
-to its next step (docs/labelling.md#the-labelling-page)."""
+"find" walks the unlabelled regions and centres them when zoomed, clicks and strokes at 4x zoom and
+after a pan land on their pixel, the image is the scene's own under working-size labels, the page
+fits 1280x800 and 800x600 without scrolling, the choice and the undo list survive a reload, and
+the page follows the run to its next step (docs/labelling.md#the-labelling-page)."""
 
 from __future__ import annotations
 
