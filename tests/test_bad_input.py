@@ -644,6 +644,11 @@ CASES = [
     Case("view-labels-with-round", _on_run(lambda r: None, "view", "--labels", "RUN", "--round", "1"), "--round goes with --run"),
     Case("label-import-unselected-frame", _on_person(_label_pngs(_png_of_unselected_frame), "label", "import", "--run", "RUN", "--labels", "PNGS"),
          "has no regions to label in step 0"),
+    # export selection: never over a file or a folder it did not write (tools/export.py check_export_dir)
+    Case("export-selection-output-a-file", _on_run(lambda r: None, "export", "--run", "RUN", "--output", "RUN/config.json"),
+         "config.json: --output is a file, not a folder"),
+    Case("export-selection-over-users-files", _on_run(lambda r: None, "export", "selection", "--run", "RUN", "--output", "RUN/rounds"),
+         "holds files that are not an export of round 0 of this run"),
     # suite: the scene suite
     Case("suite-unknown-scene", _suite("--scenes", "replica:SCENE", "kitchen:SCENE"), "--scenes: unknown scene 'kitchen:"),
     Case("suite-scene-path-missing", _suite("--scenes", "replica:/nonexistent/scene"), "--scenes replica:/nonexistent/scene: /nonexistent/scene does not exist"),

@@ -53,6 +53,8 @@ class RunConfig:
     """frames on the built-in room's camera loop, every 5th a training frame as in Replica's split (default 150 = 30 training frames; 900 = the paper's 180)"""
     scene_void: bool = False
     """the built-in room as a real capture looks: unannotated surfaces and sensor-depth holes are void (docs/results.md#void)"""
+    depth: bool = True
+    """--no-depth: withhold the scene's sensor depth, as an RGB-only capture of it (fields then sample without the depth-guided grid; centroids come from rendered depth)"""
     granularity: Granularity = "superpixel"
     """what is labelled at a time: one SEEDS superpixel or one whole training image (paper Table 2)"""
     seed: int = 0
@@ -161,6 +163,8 @@ def source_scene(config: RunConfig):
         options["void"] = True
     if config.scene_frames is not None:
         options["num_frames"] = config.scene_frames
+    if not config.depth:
+        options["depth"] = False
     if config.oracle == "person" and config.data in ("replica", "nerfstudio"):
         options["labels_optional"] = True  # a person labels the scene: it may have no labels yet
     return load_scene(config.data, config.data_path, seed=config.scene_seed, **options)

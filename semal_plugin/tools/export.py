@@ -17,6 +17,7 @@ maps and subsampled the same way for the cloud. Every file is written atomically
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from pathlib import Path
@@ -229,6 +230,26 @@ def default_export_dir(run_dir: Path, round: int) -> Path:
     return Path(run_dir) / "export" / f"round{round}"
 
 
+def check_export_dir(out_dir: Path, run_dir: Path, round: int) -> None:
+    """Refuse, before anything is rendered or written, an --output that is a file or a folder
+    holding files that are not an earlier export of this run's round (its legend.json says so):
+    the export never overwrites a file it did not write."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: --output is a file, not a folder")
+    if not out_dir.is_dir() or not any(out_dir.iterdir()):
+        return
+    try:
+        legend = json.loads((out_dir / "legend.json").read_text())
+    except (OSError, ValueError):
+        legend = None
+    ours = isinstance(legend, dict) and isinstance(legend.get("run"), str) and legend.get("round") == round
+    if not (ours and Path(legend["run"]).resolve() == Path(run_dir).resolve()):
+        raise InputError(f"{out_dir}: holds files that are not an export of round {round} of this run: pass a new or empty --output folder")
+    if (out_dir / "frames").exists() and not (out_dir / "frames").is_dir():
+        raise InputError(f"{out_dir / 'frames'}: is a file where the export writes a folder")
+
+
 def _entropy_and_class(logits: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
     """Pixel entropy -sum p log p (nats, paper Eq. 4) and argmax class, computed on the field's device."""
     return pixel_entropy(logits).cpu().numpy(), logits.argmax(-1).cpu().numpy()
@@ -297,9 +318,10 @@ def export_run(
 
     run_dir = Path(run_dir)
     k = resolve_round(run_dir, round)
+    out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
+    check_export_dir(out_dir, run_dir, k)
     # The export's device wins over the one recorded at training time (a GPU run viewed on a laptop).
     run = open_run(run_dir, device=device)
-    out_dir = default_export_dir(run_dir, k) if out_dir is None else Path(out_dir)
     field = run.field(k)
     if onnx and not isinstance(field, ExportsOnnx):
         raise InputError(f"{run_dir}: the '{field.name}' field of this run has no ONNX export")

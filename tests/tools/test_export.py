@@ -1,5 +1,6 @@
 import json
 import math
+import shutil
 from pathlib import Path
 
 import cv2
@@ -13,6 +14,7 @@ from semal_plugin.tools.export import (
     CAMERA_RGB,
     HIGHLIGHT,
     camera_frusta,
+    check_export_dir,
     class_palette,
     entropy_colours,
     export_selection,
@@ -227,6 +229,34 @@ def test_rounds_resolution(tmp_path):
         resolve_round(tmp_path / "fresh", None)
     with pytest.raises(InputError, match="not a run directory"):
         resolve_round(tmp_path / "empty", None)
+
+
+def test_an_export_folder_is_new_empty_or_an_earlier_export_of_the_same_round(tmp_path):
+    """check_export_dir: the export writes only where it wrote before (legend.json's run and round,
+    the run's path however it is spelt), never over a user's files or another round's export."""
+    run = make_run_with_export(tmp_path)
+    earlier = tmp_path / "earlier"
+    export_selection(plane_scene(), np.stack([np.zeros((6, 8), int), np.ones((6, 8), int), np.full((6, 8), 2)]),
+                     np.array([1]), PlaneField(), earlier, progress=False, meta={"run": str(run), "round": 1})
+    check_export_dir(tmp_path / "new", run, 1)
+    (tmp_path / "empty").mkdir()
+    check_export_dir(tmp_path / "empty", run, 1)
+    check_export_dir(earlier, run, 1)
+    check_export_dir(earlier, tmp_path / "." / "run", 1)
+    with pytest.raises(InputError, match="not an export of round 0 of this run"):
+        check_export_dir(earlier, run, 0)
+    with pytest.raises(InputError, match="not an export of round 1 of this run"):
+        check_export_dir(earlier, tmp_path / "other", 1)
+    with pytest.raises(InputError, match="not an export of round 1 of this run"):
+        check_export_dir(run / "export" / "round1", run, 1)  # legend.json without run and round
+    with pytest.raises(InputError, match="is a file, not a folder"):
+        check_export_dir(run / "config.json", run, 1)
+    legend = json.loads((earlier / "legend.json").read_text())
+    assert (legend["run"], legend["round"]) == (str(run), 1)
+    shutil.rmtree(earlier / "frames")
+    (earlier / "frames").write_text("x")
+    with pytest.raises(InputError, match="is a file where the export writes a folder"):
+        check_export_dir(earlier, run, 1)
 
 
 def test_view_without_display_gives_instructions(tmp_path, monkeypatch):
