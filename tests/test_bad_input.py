@@ -544,6 +544,7 @@ CASES = [
     Case("resume-metrics-not-json", _on_run(_write("metrics.json", "{"), "run", "--resume", "RUN"), "metrics.json: not valid JSON"),
     Case("resume-other-strategy", _on_run(lambda r: None, "run", "--resume", "RUN", "--strategy", "coreset"), "--strategy contradicts the run"),
     Case("resume-other-model-config", _on_run(lambda r: None, "run", "--resume", "RUN", "--model-config.steps", "3"), "--model-config.steps contradicts the run"),
+    Case("resume-without-depth", _on_run(lambda r: None, "run", "--resume", "RUN", "--no-depth"), "--depth contradicts the run"),
     Case("scene-void-on-a-scene-from-disk", lambda c: (c.base(c.tmp / "out", "--data", "synthetic", "--scene-void"), c.tmp / "out"),
          "--scene-void applies to the built-in room (--data synthetic without --data-path)"),
     Case("resume-fewer-rounds", _on_run(lambda r: None, "run", "--resume", "RUN", "--rounds", "1"), "has 2 finished rounds"),

@@ -7,6 +7,7 @@ frames (train + test), and raises `InputError` with one sentence naming the file
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -26,16 +27,19 @@ def load_scene(kind: str, path: Path | None, seed: int = 0, **options: Any) -> S
     """Load a scene of `kind`. For synthetic, `path=None` is the cached built-in room of `seed`;
     a path is a generated scene folder, generated there first if it does not exist yet (synthetic
     `options`: width, height, num_frames, and cache_dir without a path). For the other kinds
-    `options` go to the loader (e.g. train_stride; width/height for ScanNet)."""
+    `options` go to the loader (e.g. train_stride; width/height for ScanNet). `depth=False`, for
+    every kind: no sensor depth, as an RGB-only capture of the same scene."""
     if kind == "synthetic":
         from .synthetic import generate_synthetic, synthetic_scene  # Open3D's ray casting: only when asked
 
+        depth = options.pop("depth", True)
         if path is None:
-            return synthetic_scene(seed=seed, **options)
+            scene = synthetic_scene(seed=seed, **options)
+            return scene if depth else dataclasses.replace(scene, depths=None)
         path = Path(path)
         if not path.exists():
             generate_synthetic(path, seed=seed, **options)
-        return load_replica(path)
+        return load_replica(path, depth=depth)
     if kind not in KINDS:
         raise InputError(f"unknown dataset kind {kind!r}; choose one of {', '.join(KINDS)}.")
     if path is None:

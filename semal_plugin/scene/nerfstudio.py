@@ -157,8 +157,10 @@ def load_nerfstudio(
     far: float | None = None,
     classes_file: Path | None = None,
     labels_optional: bool = False,
+    depth: bool = True,
 ) -> Scene:
-    """Load `path` (a folder with transforms.json, or the json itself). `width`/`height` set a
+    """Load `path` (a folder with transforms.json, or the json itself). With `depth=False` every
+    frame's depth_file_path is ignored, as if the capture had none (so `far` is 10). `width`/`height` set a
     working size (K scaled); `far` defaults to 1.25 x the largest depth, or 10 without depth, and
     `near` to far / 100 (Replica's 0.1 / 10)."""
     path = Path(path)
@@ -170,6 +172,9 @@ def load_nerfstudio(
         meta = json.loads(json_file.read_text())
     except (OSError, ValueError) as e:
         raise InputError(f"{json_file}: not a nerfstudio transforms file ({e}).") from None
+    if not depth and isinstance(meta, dict) and isinstance(meta.get("frames"), list):
+        meta = meta | {"frames": [{k: v for k, v in fr.items() if k != "depth_file_path"} if isinstance(fr, dict) else fr
+                                  for fr in meta["frames"]]}
     frames = list(validate_transforms(meta, json_file))
     frames.sort(key=lambda fr: natural_key(str(fr["file_path"])))
 

@@ -74,11 +74,13 @@ def load_replica(
     width: int | None = None,
     height: int | None = None,
     labels_optional: bool = False,
+    depth: bool = True,
 ) -> Scene:
     """Load a Replica sequence; `path` is the scene folder (holding Sequence_1/) or Sequence_1 itself.
     `width`/`height` resize on load (the paper works at 320x240; Semantic-NeRF's renders are 640x480).
     With `labels_optional`, a sequence without semantic_class/ loads with every pixel void and the
-    classes of `classes_file` (or classes.json / info_semantic.json beside it): a person labels it."""
+    classes of `classes_file` (or classes.json / info_semantic.json beside it): a person labels it.
+    With `depth=False` the depth/ folder is not read at all: the scene is what an RGB-only capture gives."""
     path = Path(path)
     seq = _sequence_dir(path)
     numbers = sorted(
@@ -86,14 +88,14 @@ def load_replica(
     )  # integer sort: frame 10 after frame 9, not after frame 1
     if not numbers:
         raise InputError(f"{seq / 'rgb'}: no rgb_<i>.png frames found.")
-    has_depth = (seq / "depth").is_dir()
+    has_depth = depth and (seq / "depth").is_dir()
     has_labels = not labels_optional or (seq / "semantic_class").is_dir()
     # Every frame must be complete, chosen or not: a label or depth file without its rgb would
     # silently shift the train/test split onto other frames.
     pattern = {"semantic_class": re.compile(r"semantic_class_(\d+)\.png"), "depth": re.compile(r"depth_(\d+)\.png")}
     have = set(numbers)
     for sub, pat in pattern.items():
-        if (seq / sub).is_dir():
+        if (seq / sub).is_dir() and (sub != "depth" or has_depth):
             for f in sorted((seq / sub).iterdir()):
                 n = frame_number(f.name, pat)
                 if n is not None and n not in have:

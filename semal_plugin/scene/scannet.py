@@ -70,8 +70,10 @@ def load_scannet(
     frame_step: int = 1,
     near: float = 0.1,
     far: float = 10.0,
+    depth: bool = True,
 ) -> Scene:
-    """Load a SensReader export. `frame_step` thins the (30 fps) sequence before the split."""
+    """Load a SensReader export. `frame_step` thins the (30 fps) sequence before the split; with
+    `depth=False` the depth/ folder is not read (the scene as an RGB-only capture)."""
     path = Path(path)
     if not path.is_dir():
         raise InputError(f"{path}: directory not found.")
@@ -93,7 +95,7 @@ def load_scannet(
             stems[int(m.group(1))] = f
     if not stems:
         raise InputError(f"{path / 'color'}: no colour frames (<number>.jpg) found.")
-    has_depth = (path / "depth").is_dir()
+    has_depth = depth and (path / "depth").is_dir()
 
     numbers, poses = [], []
     skipped = 0

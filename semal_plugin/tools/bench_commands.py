@@ -37,6 +37,8 @@ class BenchTrain:
     """the scene to train on, at the model's working width (default: the built-in room)"""
     scene_frames: int | None = None
     """frames of the built-in room (as `run --scene-frames`; 900 = the paper's 180 training frames)"""
+    depth: bool = True
+    """--no-depth: the scene without its sensor depth, as an RGB-only capture (as `run --no-depth`)"""
     device: str = "auto"
     """auto (CUDA when present), cpu, cuda, cuda:N"""
     json: bool = False
@@ -61,6 +63,8 @@ class BenchRender:
     """the scene whose test frames are rendered, at the model's working width (default: the built-in room)"""
     scene_frames: int | None = None
     """frames of the built-in room (as `run --scene-frames`)"""
+    depth: bool = True
+    """--no-depth: the scene without its sensor depth, as an RGB-only capture (as `run --no-depth`)"""
     device: str = "auto"
     """auto (CUDA when present), cpu, cuda, cuda:N"""
     json: bool = False
@@ -159,7 +163,8 @@ def _bench_scene(cmd):
     """The scene a bench command names, as `run` would load it for that model config."""
     from ..loop.config import working_scene
 
-    config = RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path, scene_frames=cmd.scene_frames)
+    config = RunConfig(model=cmd.model, model_config=cmd.model_config, data=cmd.data, data_path=cmd.data_path, scene_frames=cmd.scene_frames,
+                       depth=cmd.depth)
     config.resolved().validate()
     return working_scene(config.resolved())
 

@@ -235,3 +235,39 @@ def test_nerfstudio_bad_files(tmp_path: Path) -> None:
     (root / "transforms.json").write_text("{ not json")
     with pytest.raises(InputError, match=r"transforms\.json"):
         load_nerfstudio(root)
+
+
+# ---------------------------------------------------------------------------------------------
+# Without depth (run --no-depth): every loader gives the scene an RGB-only capture of it would
+# ---------------------------------------------------------------------------------------------
+
+
+def _same_but_depth(a, b) -> None:
+    assert a.depths is not None and b.depths is None
+    assert a.frame_names == b.frame_names and a.class_ids == b.class_ids
+    np.testing.assert_array_equal(a.images, b.images)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def test_no_depth_reads_no_depth_file(tmp_path: Path) -> None:
+    write_replica(tmp_path / "rep")
+    with_depth = load_scene("replica", tmp_path / "rep")
+    (tmp_path / "rep" / "Sequence_1" / "depth" / "depth_2.png").write_bytes(b"not a png")  # never opened without depth
+    (tmp_path / "rep" / "Sequence_1" / "depth" / "depth_40.png").write_bytes(b"")  # nor checked against the rgb frames
+    _same_but_depth(with_depth, load_scene("replica", tmp_path / "rep", depth=False))
+    with pytest.raises(InputError, match="depth_40.png has no rgb frame"):
+        load_scene("replica", tmp_path / "rep")
+
+    write_scannet(tmp_path / "sn")
+    a, b = load_scannet(tmp_path / "sn", width=W, height=H), load_scene("scannet", tmp_path / "sn", width=W, height=H, depth=False)
+    _same_but_depth(a, b)
+
+    write_nerfstudio(tmp_path / "ns")
+    a, b = load_nerfstudio(tmp_path / "ns"), load_scene("nerfstudio", tmp_path / "ns", depth=False)
+    _same_but_depth(a, b)
+    assert a.far == pytest.approx(1.25 * a.depths.max()) and b.far == 10.0  # far comes from depth only where there is depth
+
+
+def test_no_depth_on_the_built_in_room(tiny_scene_dir: Path) -> None:
+    _same_but_depth(load_scene("synthetic", tiny_scene_dir), load_scene("synthetic", tiny_scene_dir, depth=False))
