@@ -650,6 +650,15 @@ CASES = [
          "config.json: --output is a file, not a folder"),
     Case("export-selection-over-users-files", _on_run(lambda r: None, "export", "selection", "--run", "RUN", "--output", "RUN/rounds"),
          "holds files that are not an export of round 0 of this run"),
+    # a person's run checked as it is opened, whatever command opens it
+    Case("person-resume-partial-regions-truncated", _on_person(_truncate("regions.npz"), "run", "--resume", "RUN", "--allow-partial"),
+         "regions.npz: not a readable region file"),
+    Case("label-serve-class-outside", _on_person(_label_file_value(77), "label", "--run", "RUN", "--round", "0", "--port", "0"),
+         "holds the value 77, but the run has"),
+    Case("label-export-class-outside", _on_person(_label_file_value(77), "label", "export", "--run", "RUN", "--round", "0", "--output", "RUN/f"),
+         "holds the value 77, but the run has"),
+    Case("label-host-ipv6-not-this-machine", _on_person(lambda r: None, "label", "--run", "RUN", "--host", "2001:db8::1", "--port", "0"),
+         "pass another --host"),
     # suite: the scene suite
     Case("suite-unknown-scene", _suite("--scenes", "replica:SCENE", "kitchen:SCENE"), "--scenes: unknown scene 'kitchen:"),
     Case("suite-scene-path-missing", _suite("--scenes", "replica:/nonexistent/scene"), "--scenes replica:/nonexistent/scene: /nonexistent/scene does not exist"),

@@ -52,6 +52,8 @@ class Labelling:
 
     @functools.cached_property
     def labeller(self) -> StepLabeller:
+        # a frame file holding a value that is no class of the run is named, as `run --resume` does
+        self.store.read_all(self.scene.num_classes)
         return StepLabeller(self.store, self.step, self.scene.num_classes, self.frame_names)
 
     def at_step(self, step: int) -> "Labelling":
