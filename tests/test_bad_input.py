@@ -174,6 +174,16 @@ def _compare(*extra):
                          "--rounds", "2", "--superpixels", "20", "--output", ctx.tmp / "sweep", "--no-progress", *extra], ctx.tmp / "sweep")
 
 
+def _compare_into_suite(ctx: Ctx):
+    """`compare --output` at a scene suite's folder (`semal-plugin suite`)."""
+    suite = ctx.tmp / "suite"
+    suite.mkdir()
+    (suite / "suite-config.json").write_text("{}")
+    args, _ = _compare()(ctx)
+    args[args.index("--output") + 1] = suite
+    return args, suite
+
+
 def _compare_on_run(target: str, *extra):
     """`compare --output` at a copy of the finished run, or at a path in it (`target`: RUN/...)."""
     def make(ctx: Ctx):
@@ -544,6 +554,7 @@ CASES = [
     Case("resume-metrics-not-json", _on_run(_write("metrics.json", "{"), "run", "--resume", "RUN"), "metrics.json: not valid JSON"),
     Case("resume-other-strategy", _on_run(lambda r: None, "run", "--resume", "RUN", "--strategy", "coreset"), "--strategy contradicts the run"),
     Case("resume-other-model-config", _on_run(lambda r: None, "run", "--resume", "RUN", "--model-config.steps", "3"), "--model-config.steps contradicts the run"),
+    Case("compare-output-a-suite", _compare_into_suite, "holds a scene suite (suite-config.json)"),
     Case("resume-without-depth", _on_run(lambda r: None, "run", "--resume", "RUN", "--no-depth"), "--depth contradicts the run"),
     Case("scene-void-on-a-scene-from-disk", lambda c: (c.base(c.tmp / "out", "--data", "synthetic", "--scene-void"), c.tmp / "out"),
          "--scene-void applies to the built-in room (--data synthetic without --data-path)"),

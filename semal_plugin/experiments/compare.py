@@ -101,6 +101,9 @@ def check_sweep_output(out: Path) -> None:
     if (out / "config.json").is_file():
         raise InputError(f"--output {out} holds a run (config.json), not a sweep: compare writes runs/ and its report "
                          "there, so choose another --output")
+    if (out / "suite-config.json").is_file():  # semal_plugin.experiments.suite.CONFIG
+        raise InputError(f"--output {out} holds a scene suite (suite-config.json), not a sweep: its sweeps are its "
+                         "<scene>/ folders, so pass one of those or another --output")
     for d in out.absolute().parents:
         if (d / "config.json").is_file() and (d / "regions.npz").is_file():
             raise InputError(f"--output {out} lies inside the run {d}: compare writes runs/ and its report there, "
