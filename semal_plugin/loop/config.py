@@ -96,6 +96,8 @@ class RunConfig:
             raise InputError(
                 f"the model config is a {type(cfg).__name__}, but model '{self.model}' takes a {adapter.config_class.__name__}"
             )
+        # An adapter may fill in what its config leaves to a file (nerfstudio: a loaded model's sizes).
+        cfg = getattr(adapter, "resolved_config", lambda c: c)(cfg)
         out = self.output if self.output is not None else Path("runs") / f"{self.model}-{self.strategy}-{self.granularity}-seed{self.seed}"
         return dataclasses.replace(self, output=Path(out), model_config=cfg)
 

@@ -71,3 +71,16 @@ def test_ns_train_semal_nerf_tiny_trains_without_a_network_and_the_adapter_loads
     assert sum(p.numel() for p in grid.parameters()) < 5 * 2**12 * 2 + 1
     out = field.render_frame(scene, int(scene.test_ids[0]))
     assert torch.isfinite(out.logits).all() and out.logits.std() > 0 and np.isfinite(out.depth.numpy()).all()
+
+
+def test_model_sizes_read_back_what_ns_model_config_was_given():
+    from semal_plugin.integrations.nerfstudio.loading import model_sizes
+
+    for cfg in NerfstudioField.presets.values():
+        sizes = model_sizes(ns_model_config(cfg))
+        assert sizes == {k: getattr(cfg, k) for k in sizes}
+    # nerfstudio's own semantic-nerfw: the proposal networks at HashMLPDensityField's defaults, whatever its list says
+    from nerfstudio.models.semantic_nerfw import SemanticNerfWModelConfig
+
+    sizes = model_sizes(SemanticNerfWModelConfig(proposal_net_args_list=[{"num_levels": 2, "max_res": 8, "log2_hashmap_size": 4, "hidden_dim": 4}] * 2))
+    assert (sizes["proposal_num_levels"], sizes["proposal_max_res"], sizes["proposal_hidden_dim"]) == (8, (1024, 1024), 64)

@@ -111,3 +111,22 @@ def test_a_batch_without_labelled_rays_trains_colour_only(scene):
     field = NerfstudioField.create(scene, cfg, CPU, seed=0)
     stats = field.fit(scene, np.full((len(scene.train_ids), *scene.labels.shape[1:]), -1, np.int64), progress=False)
     assert np.isfinite(stats.final_loss) and field.step == 3
+
+
+def test_a_loaded_field_is_recorded_at_its_own_sizes_and_scored_without_a_bar(ns_output, tiny_scene_dir, tmp_path, capsys):
+    """config.json (and the round's checkpoint) of a run that scores an ns-train output holds the
+    loaded model's sizes, not the preset's; with 0 steps no progress bar says "0/0 loss nan"."""
+    out = tmp_path / "run"
+    code = run_cli(["run", "--model", "nerfstudio", "--preset", "tiny", "--strategy", "random", "--data", "replica",
+                    "--data-path", tiny_scene_dir, "--superpixels", "20", "--rounds", "1", "--output", out,
+                    "--model-config.nerfstudio-config", ns_output, "--model-config.steps", "0"])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "0/0" not in printed and "loss nan" not in printed, printed
+    stored = json.loads((out / "config.json").read_text())["model_config"]
+    # tests/ns_train.py's sizes; semantic-nerfw builds its proposal networks at HashMLPDensityField's defaults
+    assert (stored["num_levels"], stored["log2_hashmap_size"], stored["max_res"]) == (4, 12, 64)
+    assert stored["num_proposal_samples_per_ray"] == [16, 8] and stored["num_nerf_samples_per_ray"] == 8
+    assert (stored["proposal_num_levels"], stored["proposal_max_res"], stored["proposal_log2_hashmap_size"]) == (8, [1024, 1024], 18)
+    field = NerfstudioField.load(out / "rounds" / "0" / "field.ckpt", CPU)
+    assert field.config.num_levels == 4 and field.model.config.num_levels == 4

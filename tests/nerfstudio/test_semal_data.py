@@ -83,3 +83,46 @@ def test_pool_from_a_run_labels_only_its_pool(finished_run, tiny_scene_dir):
     assert (round_of == 1).any() and (round_of == 0).any()
     test = SemanticDataset(outputs("test", pool_from=finished_run))
     assert np.array_equal(test[0]["semantics"][..., 0].numpy() < scene.num_classes, scene.labels[scene.test_ids[0]] >= 0)
+
+
+def test_downscale_factor_gives_the_scene_at_that_size(tiny_scene_dir):
+    """`ns-render --downscale-factor 2` sets the dataparser's downscale_factor: the frames and their
+    cameras are the scene's resized to half its width and height."""
+    scene = load_scene("replica", tiny_scene_dir)
+    small = scene.resized(32, 24)
+    out = outputs("train", data=tiny_scene_dir, kind="replica", downscale_factor=2.0)
+    dataset = SemanticDataset(out)
+    assert dataset[0]["image"].shape == (24, 32, 3)
+    assert np.array_equal(dataset[1]["image"].numpy(), small.images[small.train_ids[1]].astype(np.float32) / 255)
+    K = small.intrinsics[small.train_ids]
+    np.testing.assert_allclose(out.cameras.fx[:, 0].numpy(), K[:, 0, 0], rtol=1e-6)
+    np.testing.assert_allclose(out.cameras.cy[:, 0].numpy(), K[:, 1, 2], rtol=1e-6)
+    assert int(out.cameras.width[0]) == 32 and int(out.cameras.height[0]) == 24
+
+
+def test_the_built_in_room_takes_its_seed_and_frame_count():
+    out = outputs("train", kind="synthetic", scene_seed=1, scene_frames=10, downscale_factor=8.0)
+    scene = load_scene("synthetic", None, seed=1, num_frames=10)
+    assert len(out.image_filenames) == len(scene.train_ids) == 2  # every 5th of 10 frames
+    T, s = out.dataparser_transform.double().numpy(), float(out.dataparser_scale)
+    position = (out.cameras.camera_to_worlds[:, :, 3].double().numpy() / s - T[:, 3]) @ T[:, :3]
+    np.testing.assert_allclose(position, scene.poses[scene.train_ids, :3, 3], atol=1e-5)
+    other = load_scene("synthetic", None, seed=0, num_frames=10)
+    assert np.abs(other.poses[other.train_ids, :3, 3] - position).max() > 0.1  # seed 1's room, not seed 0's
+
+
+def test_a_run_directory_names_its_experiment_and_is_read_as_its_pool(finished_run):
+    import tyro
+    from nerfstudio.configs.method_configs import AnnotatedBaseConfigUnion
+
+    for args in (["semal-nerf-tiny", "semal-data", "--pool-from", str(finished_run)],
+                 ["semantic-nerfw", "--data", str(finished_run), "semal-data"]):
+        config = tyro.cli(AnnotatedBaseConfigUnion, args=args)
+        if config.data:  # what train.main does with --data
+            config.pipeline.datamanager.data = config.data
+        config.set_experiment_name()
+        assert config.experiment_name == finished_run.name, args
+    pooled = SemanticDataset(outputs("train", pool_from=finished_run))
+    as_data = SemanticDataset(outputs("train", data=finished_run))
+    assert np.array_equal(pooled[2]["semantics"].numpy(), as_data[2]["semantics"].numpy())
+    assert (pooled[2]["semantics"] == len(pooled.semantics.classes) - 1).any()  # unlabelled pixels there

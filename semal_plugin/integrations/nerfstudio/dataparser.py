@@ -4,7 +4,9 @@
 
 `ns-train semantic-nerfw --data PATH semal-data [--kind replica|scannet|nerfstudio|synthetic]`
 trains on any scene that `semal-plugin --data KIND --data-path PATH` reads; `semal-data --pool-from
-RUN_DIR [--pool-round K]` trains on a run's scene with labels only where the run's pool is labelled.
+RUN_DIR [--pool-round K]` (or `--data RUN_DIR`) trains on a run's scene with labels only where the
+run's pool is labelled. `--downscale-factor F` divides the image size (ns-render sets it), and
+`--scene-seed`, `--scene-frames` choose the built-in room of --kind synthetic.
 Cameras, the scene's frame in nerfstudio's box and the `unlabelled` class are the adapter's
 conventions (.frame).
 """
@@ -54,28 +56,52 @@ def pool_scene(run_dir: Path, round_index: int | None) -> Scene:
     return dataclasses.replace(scene, labels=labels)
 
 
+def is_run_dir(path: Path | None) -> bool:
+    """A semal-plugin run directory (its config.json and regions.npz), which semal-data reads as --pool-from."""
+    return path is not None and path != Path() and (Path(path) / "config.json").is_file() and (Path(path) / "regions.npz").is_file()
+
+
 @dataclass
 class SemalDataParserConfig(DataParserConfig):
     """A scene that semal-plugin reads (module docstring)."""
 
     _target: Type = field(default_factory=lambda: SemalDataParser)
     data: Path = Path()
-    """the scene folder (semal-plugin's --data-path)"""
+    """the scene folder (semal-plugin's --data-path); a run directory is read as --pool-from (and names the experiment)"""
     kind: DataKind = "replica"
     """the scene's layout (semal-plugin's --data); synthetic: the built-in room, generated into --data first"""
     pool_from: Optional[Path] = None
     """a semal-plugin run directory: its scene at its working width, labelled only where its pool is"""
     pool_round: Optional[int] = None
     """with --pool-from: the pool as it was after this round's selection was labelled (default: all of it)"""
+    downscale_factor: Optional[float] = None
+    """divide the images' width and height by this (ns-render --downscale-factor sets it; default: the scene's size)"""
+    scene_seed: int = 0
+    """with --kind synthetic: which built-in room (semal-plugin's --scene-seed)"""
+    scene_frames: Optional[int] = None
+    """with --kind synthetic: frames on the room's camera loop, every 5th a training frame (semal-plugin's --scene-frames; default 150)"""
 
 
 class SemalDataParser(DataParser):
     config: SemalDataParserConfig
 
     def _scene(self) -> Scene:
-        if self.config.pool_from is not None:
-            return pool_scene(self.config.pool_from, self.config.pool_round)
-        return load_scene(self.config.kind, self.config.data)
+        c = self.config
+        if c.pool_from is not None:
+            scene = pool_scene(c.pool_from, c.pool_round)
+        elif is_run_dir(c.data):  # `--data RUN`: ns-train names the experiment after the run
+            scene = pool_scene(c.data, c.pool_round)
+        elif c.kind == "synthetic":
+            options = {} if c.scene_frames is None else {"num_frames": c.scene_frames}
+            scene = load_scene("synthetic", None if c.data == Path() else c.data, seed=c.scene_seed, **options)
+        else:
+            scene = load_scene(c.kind, c.data)
+        if c.downscale_factor is not None and c.downscale_factor != 1:
+            if not c.downscale_factor > 0:
+                raise InputError(f"semal-data: --downscale-factor must be positive, got {c.downscale_factor}")
+            w, h = scene.image_size
+            scene = scene.resized(max(1, round(w / c.downscale_factor)), max(1, round(h / c.downscale_factor)))
+        return scene
 
     def _generate_dataparser_outputs(self, split: str = "train", **kwargs) -> DataparserOutputs:
         scene = self._scene()

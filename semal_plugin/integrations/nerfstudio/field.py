@@ -48,7 +48,7 @@ from ...field.checkpoint import config_from_dict
 from ...field.trainer import TrainingData, _progress
 from ...scene import Scene
 from .frame import nerfstudio_frame
-from .loading import ConfigLoader, build_model, load_output, ns_model_config, read_trainer_config, require_nerfstudio
+from .loading import ConfigLoader, build_model, check_trained_on_run, load_output, model_sizes, ns_model_config, read_trainer_config, require_nerfstudio
 
 FORMAT = "semal_plugin.nerfstudio/1"
 IGNORE = -100  # torch's CrossEntropyLoss ignore_index, which nerfstudio's semantic loss keeps
@@ -95,6 +95,9 @@ class NerfstudioConfig(FieldConfig):
 class NerfstudioField(FieldModel):
     name = "nerfstudio"
     config_class = NerfstudioConfig
+    field_source_option = "nerfstudio_config"
+    """the option naming a field trained elsewhere: `run --resume RUN --model-config.nerfstudio-config`
+    scores that field in the run's next round (docs/nerfstudio.md#a-users-field-chooses-the-next-round)"""
     # The CPU presets depart from nerfstudio's defaults only in size (module docstring).
     _CPU = dict(labelled_ray_fraction=0.5, render_chunk_rays=8192, proposal_num_levels=5, proposal_hidden_dim=16)
     presets = {
@@ -150,6 +153,26 @@ class NerfstudioField(FieldModel):
             raise InputError(f"--model-config.proposal-max-res needs {n} positive resolutions, one per proposal network")
         if config.nerfstudio_config:
             read_trainer_config(Path(config.nerfstudio_config))
+
+    @classmethod
+    def resolved_config(cls, config: NerfstudioConfig) -> NerfstudioConfig:
+        """With --model-config.nerfstudio-config: the config with the loaded model's sizes in
+        place of the preset's (so config.json says what scored), read from its config.yml; a
+        config.yml that does not read is left to `check_config`, which names its problem."""
+        if not config.nerfstudio_config:
+            return config
+        try:
+            trainer = read_trainer_config(Path(config.nerfstudio_config))
+        except InputError:
+            return config
+        return dataclasses.replace(config, **model_sizes(trainer.pipeline.model))
+
+    @classmethod
+    def check_field_for_run(cls, config: NerfstudioConfig, run_dir: Path, round_index: int) -> None:
+        """An ns-train output chooses a resumed run's next round only if it was trained on the
+        pool of the run's round `round_index` (`semal-data --pool-from RUN`): a field that saw
+        other labels would make the run's label count untrue."""
+        check_trained_on_run(Path(config.nerfstudio_config), Path(run_dir), round_index)
 
     @classmethod
     def check_scene(cls, scene: Scene, config: NerfstudioConfig) -> None:
@@ -251,7 +274,7 @@ class NerfstudioField(FieldModel):
         gen.manual_seed(self.seed * 1_000_003 + self.step)
         n_lab = int(round(cfg.labelled_ray_fraction * cfg.rays_per_step)) if len(labelled) else 0
         loss = torch.full((), float("nan"))
-        bar = _progress(progress)
+        bar = _progress(progress and steps > 0)  # no "0/0 loss nan" where a loaded field is scored as it is
         task = bar.add_task(f"training {self.name}", total=steps, loss=float("nan"), rays=0.0) if bar else None
         t_start = time.perf_counter()
         self.model.train()

@@ -67,6 +67,31 @@ def ns_model_config(cfg):
     )
 
 
+def model_sizes(model_config) -> dict:
+    """The NerfstudioConfig sizes of a semantic-nerfw model config (the inverse of `ns_model_config`):
+    our model class builds its proposal networks from `proposal_net_args_list`, semantic-nerfw
+    itself at HashMLPDensityField's defaults (.model)."""
+    import inspect
+
+    from nerfstudio.fields.density_fields import HashMLPDensityField
+
+    from .model import SizedSemanticNerfWModelConfig
+
+    n = len(model_config.num_proposal_samples_per_ray)
+    if isinstance(model_config, SizedSemanticNerfWModelConfig):
+        args = [model_config.proposal_net_args_list[min(i, len(model_config.proposal_net_args_list) - 1)] for i in range(n)]
+    else:
+        default = {k: p.default for k, p in inspect.signature(HashMLPDensityField.__init__).parameters.items()}
+        args = [default] * n
+    return dict(
+        num_levels=model_config.num_levels, max_res=model_config.max_res, log2_hashmap_size=model_config.log2_hashmap_size,
+        proposal_num_levels=args[0]["num_levels"], proposal_max_res=tuple(a["max_res"] for a in args),
+        proposal_log2_hashmap_size=args[0]["log2_hashmap_size"], proposal_hidden_dim=args[0]["hidden_dim"],
+        num_proposal_samples_per_ray=tuple(model_config.num_proposal_samples_per_ray),
+        num_nerf_samples_per_ray=model_config.num_nerf_samples_per_ray, semantic_loss_weight=model_config.semantic_loss_weight,
+    )
+
+
 def build_model(model_config, classes: list[str], num_train_data: int, seed: int):
     """A SemanticNerfWModel (or the model `model_config` names) on the CPU, weights from `seed`."""
     from nerfstudio.data.dataparsers.base_dataparser import Semantics
@@ -126,6 +151,31 @@ def read_trainer_config(path: Path):
     if not checkpoints(path, config):
         raise InputError(f"{path}: no checkpoint in {path.parent / config.relative_model_dir} (step-*.ckpt)")
     return config
+
+
+def check_trained_on_run(path: Path, run_dir: Path, round_index: int) -> None:
+    """The ns-train output `path` was trained on the labelled pool of round `round_index` of the run
+    in `run_dir` (`semal-data --pool-from RUN`, or `--data RUN`, with no --pool-round or one of
+    round_index or later: the pool as it is now), else one InputError naming its config.yml."""
+    from .dataparser import SemalDataParserConfig, is_run_dir
+
+    trainer = read_trainer_config(path)
+    manager = trainer.pipeline.datamanager
+    parser = manager.dataparser
+    how = f"train it with `ns-train semal-nerf-tiny semal-data --pool-from {run_dir}` (or another semal-nerf size)"
+    if not isinstance(parser, SemalDataParserConfig):
+        raise InputError(f"{path}: trained on {type(parser).__name__} data, not on the labelled pool of {run_dir}: {how}")
+    source = parser.pool_from
+    if source is None:
+        source = next((Path(d) for d in (manager.data, parser.data) if d is not None and is_run_dir(Path(d))), None)
+    if source is None:
+        data = manager.data if manager.data is not None else parser.data
+        raise InputError(f"{path}: trained on the scene in {data} (all of its labels), not on the labelled pool of {run_dir}: {how}")
+    if not Path(source).is_dir() or not Path(source).samefile(run_dir):
+        raise InputError(f"{path}: trained on the labelled pool of {source}, not of {run_dir}: {how}")
+    if parser.pool_round is not None and parser.pool_round < round_index:
+        raise InputError(f"{path}: trained on the pool of round {parser.pool_round} of {run_dir}, but it would choose "
+                         f"after round {round_index}, whose pool holds more labels: {how} (no --pool-round)")
 
 
 def checkpoints(path: Path, config) -> list[Path]:

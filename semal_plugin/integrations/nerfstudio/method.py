@@ -13,10 +13,14 @@ semantic-nerfw's size on nerfstudio's default device (a GPU).
 What ns-train does otherwise, and the loop does not: nerfstudio's pixel sampler draws every batch
 uniformly (the loop's CPU presets draw half of it from labelled pixels), and its masks drop
 unlabelled pixels from the colour loss too (docs/nerfstudio.md#our-scenes-in-ns-train). The default
-dataparser is `semal-data`, so `ns-train semal-nerf-tiny --data ROOM` reads a Replica-layout scene.
+dataparser is `semal-data`, so `ns-train semal-nerf-tiny --data ROOM` reads a Replica-layout scene,
+and `--data RUN` (or `semal-data --pool-from RUN`) a run's labelled pool, named after the run.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
 
 from nerfstudio.configs.base_config import ViewerConfig
 from nerfstudio.data.datamanagers.base_datamanager import VanillaDataManager, VanillaDataManagerConfig
@@ -34,11 +38,23 @@ METHODS = {"paper": "semal-nerf", "fast": "semal-nerf-fast", "tiny": "semal-nerf
 """preset -> ns-train method name"""
 
 
+@dataclass
+class SemalTrainerConfig(TrainerConfig):
+    """nerfstudio's TrainerConfig, naming a `semal-data --pool-from RUN` experiment after the run
+    (nerfstudio names it after --data, and "unnamed" without one)."""
+
+    def set_experiment_name(self) -> None:
+        parser = self.pipeline.datamanager.dataparser
+        if self.experiment_name is None and self.pipeline.datamanager.data is None and getattr(parser, "pool_from", None) is not None:
+            self.experiment_name = Path(parser.pool_from).resolve().name
+        super().set_experiment_name()
+
+
 def trainer_config(preset: str) -> TrainerConfig:
     """The ns-train method of the adapter's preset `preset` (module docstring)."""
     cfg: NerfstudioConfig = NerfstudioField.presets[preset]
     cpu = preset != "paper"
-    trainer = TrainerConfig(
+    trainer = SemalTrainerConfig(
         method_name=METHODS[preset],
         steps_per_eval_batch=500,
         steps_per_save=2000,
