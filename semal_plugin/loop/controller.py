@@ -139,8 +139,14 @@ class Loop:
     The files of a run and their order are in semal_plugin.loop.rundir.
     """
 
-    def __init__(self, config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None):
+    def __init__(self, config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None,
+                 field_config=None):
         self.config, self.resume = config, resume
+        # A field trained elsewhere on the run's pool (`run --resume RUN --model-config.nerfstudio-config
+        # ...`): its model config; it chooses the next round in place of the last round's own field.
+        self.field_config = field_config
+        if field_config is not None and not resume:
+            raise ValueError("field_config is the next round of a resumed run")
         if stop_after is not None and stop_after < 1:
             raise ValueError(f"stop_after must be at least 1 round, got {stop_after}")
         self.stop_after = stop_after  # finish at most this many rounds now; config.rounds stays the run's target
@@ -189,6 +195,8 @@ class Loop:
         self.device = resolve_device(config.device)
         self.scene = scene = working_scene(config)
         self.adapter.check_scene(scene, config.model_config)
+        if self.field_config is not None:
+            self.field_config = self.open_field_config(scene, finished_rounds(rd.path))
         if self.resume and rd.regions_path.exists():  # the run's own partition (a file that does not load is named)
             self.regions = regions = Regions.load(rd.regions_path)
             w, h = scene.image_size
@@ -208,6 +216,27 @@ class Loop:
             self.checked = self.resume and check_step_labelled(self.store, finished_rounds(rd.path), config)
         if not len(scene.test_ids) and config.progress:
             self.console.print(f"[yellow]scene '{scene.name}' has no held-out test frames: rounds are trained and select, but mIoU is not evaluated (null)[/]")
+
+    def open_field_config(self, scene: Scene, finished: int):
+        """The outside field's config resolved and checked against the run: the last finished round
+        has not chosen yet and a next round is asked for, the field is of the run's scene, and the
+        adapter's `check_field_for_run` (nerfstudio: trained on this run's pool) lets it through."""
+        rd, rounds = self.rd, self.config.rounds
+        if finished == 0:
+            raise InputError(f"{rd.path} has no finished round whose pool a field could have been trained on")
+        if rd.selected_path(finished - 1).exists():
+            raise InputError(f"round {finished - 1} of {rd.path} has chosen the regions of round {finished} already "
+                             f"({rd.selected_path(finished - 1)}); a field brought in chooses the round after the last finished one")
+        if finished >= rounds:
+            raise InputError(f"{rd.path} has finished all its {rounds} rounds: pass --rounds {rounds + 1} so that the "
+                             f"field chooses the regions of round {rounds}")
+        cfg = getattr(self.adapter, "resolved_config", lambda c: c)(self.field_config)
+        self.adapter.check_config(cfg)
+        self.adapter.check_scene(scene, cfg)
+        check = getattr(self.adapter, "check_field_for_run", None)
+        if check is not None:
+            check(cfg, rd.path, finished - 1)
+        return cfg
 
     def write(self) -> None:
         config, rd, R = self.config, self.rd, self.regions.num_regions
@@ -236,9 +265,29 @@ class Loop:
         rd = self.rd
         for j in range(self.start):
             if j + 1 < self.config.rounds:
-                if not rd.selected_path(j).exists():  # a round finished elsewhere (compare shares round 0)
-                    self.select(self.adapter.load(rd.checkpoint(j), self.device), j, self.metrics["rounds"][j])
+                row = self.metrics["rounds"][j]
+                if not rd.selected_path(j).exists() and self.field_config is not None and j == self.start - 1:
+                    self.choose_with_field_config(j, row)
+                elif not rd.selected_path(j).exists():  # a round finished elsewhere (compare shares round 0)
+                    self.select(self.adapter.load(rd.checkpoint(j), self.device), j, row)
                 self.pool.add(rd.load_ids(rd.selected_path(j)), j + 1)
+
+    def choose_with_field_config(self, j: int, row: dict) -> None:
+        """The field brought in (trained elsewhere on round j's pool) chooses round j+1 in place of
+        round j's own field; round j's row records it and its held-out scores under "selected_by"."""
+        config = self.config
+        torch.manual_seed(config.seed)
+        field = self.adapter.create(self.scene, self.field_config, self.device, config.seed)
+        if config.progress:
+            source = getattr(self.field_config, getattr(self.adapter, "field_source_option", ""), None) or config.model
+            self.console.print(f"round {j}: the field of {source} chooses round {j + 1}", markup=False, highlight=False)
+        labels = (self.oracle or PersonOracle(self.store.read_all(self.scene.num_classes), self.regions)).label_maps(self.pool)
+        field.fit(self.scene, labels, progress=config.progress)
+        chosen_by = {"model": config.model, "model_config": dataclasses.asdict(self.field_config)}
+        chosen_by.update(evaluate(field, self.scene, config.eval_frames(self.scene)))
+        self.select(field, j, row)
+        row["selected_by"] = chosen_by
+        self.rd.write_metrics(self.metrics)
 
     def waits(self, k: int) -> bool:
         """With a person as the oracle: True (pool saved, what to do printed) when regions of
@@ -309,12 +358,16 @@ class Loop:
         return chosen
 
 
-def run(config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None) -> Path:
+def run(config: RunConfig, resume: bool = False, console: Console | None = None, stop_after: int | None = None,
+        field_config=None) -> Path:
     """Run (or resume) the active-learning loop; returns the run directory. `stop_after` returns
     once that many rounds (round 0 included) have finished, each with its selection of the next
     round made, while config.json keeps `config.rounds`: the Ray backend advances a run one round
-    per task this way (semal_plugin.experiments.ray_sweep), and a later resume goes on from there."""
-    return Loop(config, resume, console, stop_after).run()
+    per task this way (semal_plugin.experiments.ray_sweep), and a later resume goes on from there.
+    `field_config` (with `resume`): a field trained elsewhere on the run's pool, which chooses the
+    regions of the next round in place of the last finished round's own field
+    (docs/nerfstudio.md#a-users-field-chooses-the-next-round)."""
+    return Loop(config, resume, console, stop_after, field_config).run()
 
 
 def rounds_table(metrics: dict) -> Table:

@@ -4,7 +4,10 @@
     config.json                  the resolved RunConfig (model config included)
     metrics.json                 {"dataset": {...}, "rounds": [{"round", "labelled_regions",
                                  "labelled_fraction", "spent_fraction", "miou", "per_class_iou", "accuracy", "psnr",
-                                 "train_seconds", "eval_seconds", "score_seconds", "select_seconds"}, ...]}
+                                 "train_seconds", "eval_seconds", "score_seconds", "select_seconds"}, ...]};
+                                 a round whose selection a field trained elsewhere made (`run --resume
+                                 --model-config.nerfstudio-config`) adds "selected_by": {"model", "model_config",
+                                 and that field's held-out "miou", "accuracy", ...}
     regions.npz                  the region partition of the training frames (loop.regions)
     initial.npy                  the random round-0 pool (region ids)
     pool.npz                     round in which each region was labelled (-1 = unlabelled)
