@@ -452,6 +452,35 @@ def _stored_suite(ctx: Ctx, out: Path):
     write_suite_config(out, parse_scenes([f"a=replica:{ctx.scene}", "room:0"]), ["a"])
 
 
+def _ns_resume(prepare, config=lambda ctx: ctx.ns_output_copy(), *extra):
+    """`run --resume` of a copy of a finished 1-round nerfstudio run (the `ns_finished_run` fixture),
+    after `prepare(ctx, run)`, with the field `config(ctx)` brought in (issue 29, item 4)."""
+
+    def make(ctx: Ctx):
+        run = ctx.tmp / "ns_run"
+        shutil.copytree(ctx.request.getfixturevalue("ns_finished_run"), run)
+        prepare(ctx, run)
+        return ["run", "--resume", run, "--model-config.nerfstudio-config", config(ctx), "--model-config.steps", "0", *extra], run
+
+    return make
+
+
+def _pool_of(run_of):
+    """A copy of the ns-train output whose config.yml says it was trained on the pool of `run_of(ctx)`."""
+
+    def config(ctx: Ctx) -> Path:
+        import yaml
+
+        path = ctx.ns_output_copy()
+        trainer = yaml.load(path.read_text(), Loader=yaml.Loader)
+        trainer.pipeline.datamanager.data = None
+        trainer.pipeline.datamanager.dataparser.pool_from = run_of(ctx)
+        path.write_text(yaml.dump(trainer))
+        return path
+
+    return config
+
+
 CASES = [
     # scenes: poses that are no rigid transform, incomplete frames, mixed depth encodings
     Case("pose-zeros", lambda c: _traj_line(c, 3, np.zeros((4, 4))), "line 4 (frame 3)"),
@@ -536,6 +565,17 @@ CASES = [
     Case("nerfstudio-field-of-another-room", _ns_on_scene(_other_room), "a field of another scene, not of the scene it is asked to score",
          extra="nerfstudio"),
     Case("nerfstudio-field-other-images", _ns_on_scene(_room_with_other_images), "is not the scene's frame", extra="nerfstudio"),
+    # a field trained with ns-train chooses a resumed run's next round (issue 29, item 4)
+    Case("resume-field-option-of-another-model", _on_run(lambda r: None, "run", "--resume", "RUN", "--model-config.nerfstudio-config", "x.yml"),
+         "--model-config.nerfstudio-config is not an option of model 'hash_grid', which the resumed run trains"),
+    Case("resume-field-all-rounds-finished", _ns_resume(lambda c, r: None), "has finished all its 1 rounds: pass --rounds 2", extra="nerfstudio"),
+    Case("resume-field-round-chose-already", _ns_resume(lambda c, r: shutil.copy(r / "initial.npy", r / "rounds" / "0" / "selected.npy"),
+                                                        lambda c: c.ns_output_copy(), "--rounds", "2"),
+         "round 0 of", extra="nerfstudio"),
+    Case("resume-field-not-trained-on-the-pool", _ns_resume(lambda c, r: None, lambda c: c.ns_output_copy(), "--rounds", "2"),
+         "(all of its labels), not on the labelled pool of", extra="nerfstudio"),
+    Case("resume-field-pool-of-another-run", _ns_resume(lambda c, r: None, _pool_of(lambda c: c.run), "--rounds", "2"),
+         "trained on the labelled pool of", extra="nerfstudio"),
     # run directories
     Case("output-a-file", lambda c: ((c.tmp / "f").write_text("x"), c.base(c.tmp / "f"))[1:] + (c.tmp / "f",), "is a file"),
     Case("output-unwritable", lambda c: (c.base("/proc/semal-plugin-test/run"), None), "cannot create the run directory"),
@@ -688,6 +728,18 @@ CASES = [
          "holds a compare sweep (runs/, reduction.json), not a suite"),
     Case("suite-option-for-every-scene", _suite("--scenes", "replica:SCENE", "--strategies", "random", "maxmn"), "unknown strategy 'maxmn'"),
 ]
+
+
+@pytest.fixture(scope="module")
+def ns_finished_run(tiny_scene_dir, tmp_path_factory):
+    """A finished 1-round tiny `nerfstudio` run on the tiny room (rows of issue 29, item 4)."""
+    out = tmp_path_factory.mktemp("ns_finished") / "run"
+    args = ["run", "--model", "nerfstudio", "--preset", "tiny", "--strategy", "random", "--data", "replica", "--data-path",
+            tiny_scene_dir, "--superpixels", "20", "--rounds", "1", "--output", out, "--no-progress", "--model-config.steps", "2"]
+    with pytest.raises(SystemExit) as e:
+        main([str(a) for a in args])
+    assert e.value.code == 0
+    return out
 
 
 @pytest.fixture(scope="module")
