@@ -146,6 +146,10 @@ def _truncate(name: str):
     return lambda run: (run / name).write_bytes((run / name).read_bytes()[:100])
 
 
+def _save_ids(name: str, ids):
+    return lambda run: np.save(run / name, np.asarray(ids, np.int64))
+
+
 def _label_file_value(value: int):
     """Every region of labelling step 0 labelled with class 0, then one pixel of frame 0's file set to `value`."""
     def prepare(run: Path):
@@ -710,6 +714,11 @@ CASES = [
          "holds the value 77, but the run has"),
     Case("label-host-ipv6-not-this-machine", _on_person(lambda r: None, "label", "--run", "RUN", "--host", "2001:db8::1", "--port", "0"),
          "pass another --host"),
+    Case("resume-initial-region-outside", _on_run(_save_ids("initial.npy", [10**6]), "run", "--resume", "RUN", "--rounds", "3"),
+         "initial.npy: region id 1000000 is not one of the run's"),
+    Case("resume-selection-labelled-before", _on_run(lambda r: _save_ids("rounds/0/selected.npy", np.load(r / "initial.npy")[:2])(r),
+                                                     "run", "--resume", "RUN", "--rounds", "3"), "was labelled in an earlier step already"),
+    Case("export-pool-truncated", _on_run(_truncate("pool.npz"), "export", "--run", "RUN", "--output", "RUN/f"), "pool.npz: not a readable pool file"),
     # suite: the scene suite
     Case("suite-unknown-scene", _suite("--scenes", "replica:SCENE", "kitchen:SCENE"), "--scenes: unknown scene 'kitchen:"),
     Case("suite-scene-path-missing", _suite("--scenes", "replica:/nonexistent/scene"), "--scenes replica:/nonexistent/scene: /nonexistent/scene does not exist"),

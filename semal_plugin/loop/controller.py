@@ -209,6 +209,8 @@ class Loop:
         if not self.person:
             self.oracle = GroundTruthOracle(scene.labels[scene.train_ids], regions)
         check_budget(config, regions.num_regions)
+        if self.resume:  # the stored selections, before anything is written (docs/architecture.md#run-directory)
+            rd.check_selections(regions.num_regions)
         if self.person:
             from ..labelling.store import LabelStore
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +46,8 @@ class LabelledPool:
         try:
             with np.load(path) as z:
                 round_of = z["round_of"]
-        except (OSError, KeyError, ValueError) as e:
-            raise InputError(f"{path}: not a readable pool file ({e})") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:  # a truncated file too
+            raise InputError(f"{path}: not a readable pool file ({e or type(e).__name__})") from None
         return cls(len(round_of), round_of)
 
     def __eq__(self, other: object) -> bool:

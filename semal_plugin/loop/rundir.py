@@ -141,6 +141,30 @@ class RunDir:
         except (OSError, ValueError) as e:
             raise InputError(f"{path}: not a readable selection file ({e})") from None
 
+    def check_selections(self, num_regions: int) -> None:
+        """initial.npy and every rounds/<k>/selected.npy there, in the order the pool is rebuilt
+        from them: region ids of the run's partition, none listed twice, none labelled in an earlier
+        step; the first file that breaks this is named (docs/architecture.md#run-directory)."""
+        paths = [self.initial_path] if self.initial_path.exists() else []
+        k = 0
+        while self.round_dir(k).is_dir():
+            paths += [self.selected_path(k)] if self.selected_path(k).exists() else []
+            k += 1
+        seen = np.zeros(num_regions, bool)
+        for p in paths:
+            ids = self.load_ids(p)
+            if ids.ndim != 1:
+                raise InputError(f"{p}: a selection file holds a list of region ids, got an array of shape {ids.shape}")
+            outside = ids[(ids < 0) | (ids >= num_regions)]
+            if outside.size:
+                raise InputError(f"{p}: region id {int(outside[0])} is not one of the run's {num_regions} regions (0..{num_regions - 1})")
+            values, counts = np.unique(ids, return_counts=True)
+            if (counts > 1).any():
+                raise InputError(f"{p}: region id {int(values[counts > 1][0])} is listed twice")
+            if seen[ids].any():
+                raise InputError(f"{p}: region id {int(ids[seen[ids]][0])} was labelled in an earlier step already")
+            seen[ids] = True
+
     def save_field(self, field: FieldModel, k: int) -> None:
         """Round k's checkpoint through a temporary name (any adapter's `save`)."""
         atomic_write(self.checkpoint(k), field.save)
@@ -188,5 +212,6 @@ def open_run(path: Path, device: str = "auto") -> OpenRun:
     run.require()
     config = run.read_config()
     regions = Regions.load(run.regions_path)
+    run.check_selections(regions.num_regions)
     pool = LabelledPool.load(run.pool_path)
     return OpenRun(run, config, working_scene(config), regions, pool.round_of, device)

@@ -3,11 +3,14 @@
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from semal_plugin.cli.main import main
+from semal_plugin.errors import InputError
 from semal_plugin.field import get_adapter
 from semal_plugin.loop.config import RunConfig
+from semal_plugin.loop.pool import LabelledPool
 from semal_plugin.loop.rundir import RunDir, open_run
 from semal_plugin.tools.export import export_run
 
@@ -60,3 +63,38 @@ def test_a_run_directory_from_before_the_model_config_still_opens(tiny_run, tmp_
     assert run.scene.image_size == (32, 24)
     out = export_run(old, out_dir=tmp_path / "export", device="cpu", progress=False)
     assert (out / "points.ply").is_file() and (out / "cameras.ply").is_file()
+
+
+def _selections(tmp_path, initial, *selected):
+    """A run directory holding only initial.npy and rounds/<k>/selected.npy (check_selections reads no more)."""
+    rd = RunDir(tmp_path / "run")
+    rd.path.mkdir()
+    rd.save_ids(rd.initial_path, np.asarray(initial))
+    for k, ids in enumerate(selected):
+        rd.round_dir(k).mkdir(parents=True)
+        if ids is not None:  # a round without selected.npy (the last round) is skipped, later ones are read
+            rd.save_ids(rd.selected_path(k), np.asarray(ids))
+    return rd
+
+
+def test_stored_selections_are_checked_in_pool_order_and_the_file_named(tmp_path):
+    """check_selections is the pool's own rule (LabelledPool.add) with the file that breaks it named."""
+    rd = _selections(tmp_path, [0, 3], [5, 1], None, [2])
+    rd.check_selections(6)  # 0, 3 | 5, 1 | (none) | 2: a valid pool of 6 regions
+    pool = LabelledPool(6)
+    for k, p in enumerate((rd.initial_path, rd.selected_path(0), rd.selected_path(2))):
+        pool.add(rd.load_ids(p), k)  # the pool takes the same files
+    with pytest.raises(InputError, match=r"selected.npy: region id 5 is not one of the run's 5 regions \(0..4\)"):
+        rd.check_selections(5)
+    cases = [
+        (([0, 7], [1]), r"initial.npy: region id 7 is not one of the run's 6 regions"),
+        (([0], [-1]), r"rounds/0/selected.npy: region id -1 is not one"),
+        (([0], [1, 1]), r"rounds/0/selected.npy: region id 1 is listed twice"),
+        (([0, 3], [2], None, [3]), r"rounds/2/selected.npy: region id 3 was labelled in an earlier step already"),
+        (([0], [[1, 2]]), r"rounds/0/selected.npy: a selection file holds a list of region ids, got an array of shape \(1, 2\)"),
+    ]
+    for i, (files, message) in enumerate(cases):
+        (tmp_path / str(i)).mkdir()
+        bad = _selections(tmp_path / str(i), *files)
+        with pytest.raises(InputError, match=message):
+            bad.check_selections(6)
