@@ -104,6 +104,8 @@ class ExportSelection:
     """where the round's field renders: auto (CUDA when present), cpu, cuda, cuda:N"""
     onnx: bool = False
     """also write the round's field as field.onnx (the `onnx` adapter renders it)"""
+    nerfstudio: bool = False
+    """also write the round's field as an ns-train output (config.yml and checkpoint, in nerfstudio/) that ns-viewer, ns-render and ns-eval open: runs of --model nerfstudio (docs/nerfstudio.md)"""
 
 
 @dataclass
@@ -360,10 +362,17 @@ def handle(cmd, argv: list[str]) -> int:
         fields = {f.name: getattr(cmd, f.name) for f in dataclasses.fields(SuiteConfig)}
         suite(SuiteConfig(**{**fields, **{k: fields[k] if k in given else None for k in ("scenes", "development")}}), console)
     elif isinstance(cmd, ExportSelection):
-        from semal_plugin.tools.export import export_run
+        from semal_plugin.tools.export import export_run, resolve_round
 
+        if cmd.nerfstudio:
+            from semal_plugin.integrations.nerfstudio.export import check_exportable, write_output
+
+            check_exportable(cmd.run)  # before the export writes anything
         out = export_run(cmd.run, cmd.round, cmd.output, device=cmd.device, onnx=cmd.onnx)
         console.print(f"exported to [bold]{out}[/]")
+        if cmd.nerfstudio:
+            config = write_output(cmd.run, resolve_round(cmd.run, cmd.round), out / "nerfstudio", device=cmd.device)
+            console.print(f"ns-train output: {config} (ns-render dataset --load-config {config})", markup=False, highlight=False)
     elif isinstance(cmd, ExportLabels):
         from semal_plugin.tools.export_labels import export_labels, summary
 

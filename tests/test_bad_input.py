@@ -580,6 +580,8 @@ CASES = [
          "(all of its labels), not on the labelled pool of", extra="nerfstudio"),
     Case("resume-field-pool-of-another-run", _ns_resume(lambda c, r: None, _pool_of(lambda c: c.run), "--rounds", "2"),
          "trained on the labelled pool of", extra="nerfstudio"),
+    Case("export-nerfstudio-of-a-built-in-field", _on_run(lambda r: None, "export", "--run", "RUN", "--nerfstudio"),
+         "--nerfstudio writes nerfstudio fields as ns-train outputs, and this run's 'hash_grid' field is no nerfstudio model"),
     # run directories
     Case("output-a-file", lambda c: ((c.tmp / "f").write_text("x"), c.base(c.tmp / "f"))[1:] + (c.tmp / "f",), "is a file"),
     Case("output-unwritable", lambda c: (c.base("/proc/semal-plugin-test/run"), None), "cannot create the run directory"),
