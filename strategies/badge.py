@@ -55,6 +55,7 @@ from .base import Strategy
 from .greedy import require, unlabelled_budget
 
 _BLOCK = 256  # regions per block of the D^2 sums that the draw walks
+_SINGLE_THREAD_MNK = 1 << 18  # OpenBLAS threads a product of more than M * N * K = 65536 * 4
 
 
 def gradient_factors(class_probs: np.ndarray) -> np.ndarray:
@@ -96,6 +97,9 @@ def kmeanspp_rank_one(a: np.ndarray, h: np.ndarray, k: int, rng: np.random.Gener
     norm = np.sqrt(sq)
     lo, hi = norm.reshape(nb, _BLOCK).min(1), norm.reshape(nb, _BLOCK).max(1)
     cn = np.empty(k)  # the centres' |g|
+    # Centres per product: small enough that OpenBLAS runs each on one thread (its threaded small
+    # products collapse when the cores are busy, as strategies.greedy notes; measured here too).
+    chunk = max(8, _SINGLE_THREAD_MNK // (_BLOCK * max(a.shape[1], h.shape[1])))
 
     def refresh(b, s, e):
         """Block b's bounds with the centres s..e-1 too. A centre c whose norm lies farther than
@@ -103,10 +107,11 @@ def kmeanspp_rank_one(a: np.ndarray, h: np.ndarray, k: int, rng: np.random.Gener
         |g_c| |), and is skipped."""
         reach = np.sqrt(d2v[b].max())
         near = np.flatnonzero((cn[s:e] > lo[b] - reach) & (cn[s:e] < hi[b] + reach)) + s
-        if len(near):
-            g = (av[b] @ ca[near].T) * (hv[b] @ ch[near].T)
+        for c0 in range(0, len(near), chunk):
+            cs = near[c0 : c0 + chunk]
+            g = (av[b] @ ca[cs].T) * (hv[b] @ ch[cs].T)
             g *= -2.0
-            g += cq[near]
+            g += cq[cs]
             best = g.min(1)
             best += sqv[b]
             np.maximum(best, 0.0, out=best)
