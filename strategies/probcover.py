@@ -26,8 +26,10 @@ ceil(alpha m)-th largest of m values. Two departures, both for the cost at 54,00
     delta is the sample's order statistic (the share's standard error at 1,000 samples and alpha =
     0.95 is 0.7 points).
 
-The graph is built exactly, in blocks of rows against every region (||x - y||^2 from one float32
-product on centred data, as strategies.greedy does), keeping the pairs under delta^2. Its size, and
+The graph is built exactly, in tiles of pairs (||x - y||^2 from one float32 product on centred
+data, as strategies.greedy does), keeping the pairs closer than delta (1 - MARGIN): delta is itself
+the distance of a pair (the order statistic above), which the open ball leaves out, and float32
+could not tell it from delta. Each pair is decided once, so the graph is symmetric. Its size, and
 the time, grow with the number of regions in a ball: on a pool whose features do not separate (the
 `bench select` pool's Gaussian logits) the balls hold hundreds of regions (docs/performance.md).
 """
@@ -44,7 +46,11 @@ from .greedy import require, unlabelled_budget
 
 ALPHA = 0.95  # the purity delta must keep (paper Sec. 4.2)
 PURITY_SAMPLE = 1000  # regions whose purity decides delta
-_ROWS, _COLS = 256, 2048  # the pairwise tiles
+MARGIN = 1e-5  # float32 distances: a pair within this share of delta counts as outside the ball
+# Pairwise tiles of 128 x 64: each product stays under OpenBLAS's threading size (its threaded small
+# products collapse when the cores are busy: 8.3 s against 1.4 s for 13,500 regions with 2 threads;
+# one thread runs both tilings at the same speed, 1.3-1.4 s).
+_ROWS, _COLS = 128, 64
 
 
 def unit_features(features: np.ndarray) -> np.ndarray:
@@ -91,7 +97,7 @@ def ball_graph(x: np.ndarray, delta: float) -> sp.csr_matrix:
     n = len(x)
     z, w = _gram_form(x)
     zt = np.ascontiguousarray(z.T)
-    lim = np.float32(delta) ** 2
+    lim = np.float32((delta * (1.0 - MARGIN)) ** 2)
     rs, cs = [], []
     for s, c in _tiles(n, np.arange(n)):
         if c + _COLS <= s:  # below the diagonal: the pair comes from (j, i)
