@@ -295,6 +295,16 @@ def _users_folder(run: Path):
     (run / "mine" / "manifest.json").write_text('{"mine": true}')
 
 
+def _export_then_images_a_file(run: Path):
+    """An earlier `label export` of step 0 into RUN/mine whose images/ folder became a file."""
+    from semal_plugin.labelling.session import open_labelling
+    from semal_plugin.labelling.transfer import export_step
+
+    export_step(open_labelling(run), run / "mine")
+    shutil.rmtree(run / "mine" / "images")
+    (run / "mine" / "images").write_text("x")
+
+
 def _jpeg_named_png(folder, lab):
     name = lab.frame_names[lab.labeller.frames[0]]
     cv2.imwrite(str(folder / f"{name}.jpg"), np.ones(lab.regions.maps.shape[1:], np.uint8))
@@ -721,6 +731,10 @@ CASES = [
     Case("resume-selection-labelled-before", _on_run(lambda r: _save_ids("rounds/0/selected.npy", np.load(r / "initial.npy")[:2])(r),
                                                      "run", "--resume", "RUN", "--rounds", "3"), "was labelled in an earlier step already"),
     Case("export-pool-truncated", _on_run(_truncate("pool.npz"), "export", "--run", "RUN", "--output", "RUN/f"), "pool.npz: not a readable pool file"),
+    Case("replica-rgb-corrupt", _scene_edit(lambda s: (s / "rgb" / "rgb_0.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"0" * 50)),
+         "rgb_0.png: cannot decode the image"),  # OpenCV's own log line stays silent (tests/scene/test_read_image.py)
+    Case("label-export-images-a-file", _on_person(_export_then_images_a_file, "label", "export", "--run", "RUN", "--output", "RUN/mine"),
+         "mine/images: is a file where the export writes a folder"),
     # suite: the scene suite
     Case("suite-unknown-scene", _suite("--scenes", "replica:SCENE", "kitchen:SCENE"), "--scenes: unknown scene 'kitchen:"),
     Case("suite-scene-path-missing", _suite("--scenes", "replica:/nonexistent/scene"), "--scenes replica:/nonexistent/scene: /nonexistent/scene does not exist"),
