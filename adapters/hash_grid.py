@@ -18,7 +18,9 @@ through colour: 0.531 at 5%, 0.844 with all labels (docs/departures.md#sparse-la
 Rendering, sampling, training, checkpoints and presets come from `VolumetricField`. Empty-space
 skipping is the base's depth-guided sampling: the CPU presets place 6 samples per ray in the
 occupied bands of a sensor-depth occupancy grid. Scenes without depth fall back to NeRF's
-hierarchical sampling (`fallback_coarse` + `fallback_fine` samples, a fine network).
+hierarchical sampling (`fallback_coarse` + `fallback_fine` samples, a fine network), or, with
+`grid_source="learned"`, to 6 samples a ray in the bands of a grid learned from the field's own
+density (docs/departures.md#learned-occupancy).
 """
 
 from __future__ import annotations
@@ -203,6 +205,9 @@ _CPU = dict(
     labelled_ray_fraction=0.25,
     chunk_samples=1 << 15,  # rendering chunks that stay in cache: ~1.5x faster on the CPU than 2^18
     flush_denormal_grads=True,  # float32 denormal gradients to 0 (docs/performance.md#what-made-training-faster)
+    # Without sensor depth: NeRF's hierarchical sampling (fallback_coarse + fallback_fine), not yet
+    # the learned grid, which --model-config.grid-source learned selects (docs/departures.md#learned-occupancy).
+    grid_source="depth",
 )
 
 
@@ -239,7 +244,7 @@ class HashGridField(VolumetricField):
 
     @classmethod
     def create(cls, scene: Scene, config: HashGridConfig, device: torch.device, seed: int) -> "HashGridField":
-        if config.depth_guided and scene.depths is None:
+        if config.depth_guided and scene.depths is None and config.grid_source != "learned":
             config = replace(
                 config, depth_guided=False, depth_weight=0.0, n_coarse=config.fallback_coarse, n_fine=config.fallback_fine
             )

@@ -10,7 +10,8 @@ one random image, 100k steps at 320x240 (a GPU run).
 
 `fast` and `tiny` are the CPU presets: a smaller network of the same encoding (no skip), one
 network with samples placed only in the first two occupied runs of a sensor-depth occupancy grid
-(`depth_guided`), an L1 depth loss, softplus density, rays from all training images with half of
+(`depth_guided`; without sensor depth, a grid learned from the field's density,
+docs/departures.md#learned-occupancy), an L1 depth loss, softplus density, rays from all training images with half of
 each batch drawn class-uniformly from labelled pixels, bf16 matmuls only where they are native
 (AMX; `mixed_precision="auto"`). Each departure is a named VolumetricConfig option
 (docs/departures.md#cpu-presets). Engineering options that do not change what is computed beyond
@@ -239,6 +240,13 @@ _CPU = dict(
     # training rate once the field has trained a few hundred steps (VolumetricConfig;
     # docs/performance.md#what-made-training-faster).
     flush_denormal_grads=True,
+    # Without sensor depth (grid_source auto): the learned grid (docs/departures.md#learned-occupancy),
+    # updated every 100 steps (Instant-NGP: 16; each update evaluates half the visible cells, which
+    # on the CPU costs tens of steps), occupied where a voxel's length of ray is 10% opaque
+    # (Instant-NGP: 1% of its much shorter step; measured: 0.528 held-out mIoU at 0.1 against
+    # 0.467 at 0.01 and 0.430 for stratified samples, fast, seed 0).
+    grid_update_every=100,
+    grid_opacity=0.1,
 )
 
 
@@ -249,7 +257,7 @@ class SemanticNeRF(VolumetricField):
         # A test-sized field: seconds on one core at 80x60; a coarser, dilated grid because so few
         # depth pixels leave holes in a fine one.
         "tiny": SemanticNeRFConfig(
-            **_CPU | dict(grid_resolution=64, grid_dilation=1),
+            **_CPU | dict(grid_resolution=64, grid_dilation=1, grid_warmup=50, grid_update_every=25),
             steps=200, rays_per_step=512, n_coarse=6, depth=3, width=48, rgb_width=16, semantic_width=32,
             lr_decay_steps=200, image_width=80,
         ),

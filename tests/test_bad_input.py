@@ -534,6 +534,9 @@ CASES = [
     Case("hash-grid-sh-degree-10", _run("--model-config.sh-degree", "10"), "--model-config.sh-degree must be <= 4"),
     Case("hash-grid-num-levels-0", _run("--model-config.num-levels", "0"), "--model-config.num-levels must be >= 1"),
     Case("hash-grid-features-per-level-0", _run("--model-config.features-per-level", "0"), "--model-config.features-per-level must be >= 1"),
+    # The occupancy grid's resolution, depth-guided or learned (issue 30).
+    Case("grid-resolution-2000", _run_nerf("--model-config.grid-resolution", "2000"), "--model-config.grid-resolution must be <= 1024, got 2000"),
+    Case("grid-resolution-1", _run_nerf("--no-depth", "--model-config.grid-resolution", "1"), "--model-config.grid-resolution must be >= 2, got 1"),
     Case("nerf-pos-freqs-negative", _run_nerf("--model-config.pos-freqs", "-1"), "--model-config.pos-freqs must be >= 0"),
     Case("nerf-width-0", _run_nerf("--model-config.width", "0"), "--model-config.width must be >= 1"),
     Case("nerf-depth-negative", _run_nerf("--model-config.depth", "-1"), "--model-config.depth must be >= 1"),

@@ -1,5 +1,7 @@
 """The occupancy grid of depth-guided sampling (a CPU departure of the presets,
-docs/departures.md#depth-guided-sampling)."""
+docs/departures.md#depth-guided-sampling): built once from sensor depth (`OccupancyGrid`), or learned
+from the field's own density while it trains (`DensityGrid`, Instant-NGP's density grid;
+docs/departures.md#learned-occupancy)."""
 
 from __future__ import annotations
 
@@ -91,6 +93,9 @@ class OccupancyGrid:
 
     @classmethod
     def from_state(cls, state: dict, device: torch.device | str) -> "OccupancyGrid":
+        """The grid of `state()`: a DensityGrid where the state holds a learned density."""
+        if "density" in state and cls is OccupancyGrid:
+            return DensityGrid.from_state(state, device)
         n = int(np.prod(state["shape"]))
         flat = np.unpackbits(state["bits"].numpy(), count=n).astype(bool)
         occ = torch.from_numpy(flat.reshape(state["shape"])).to(device)
@@ -192,3 +197,138 @@ class OccupancyGrid:
         t0[miss, 1:] = far
         t1[miss, 1:] = far
         return t0, t1, hits
+
+
+class DensityGrid(OccupancyGrid):
+    """Instant-NGP's density grid (Mueller et al. 2022, Sec. 4 and Appendix E.2), for scenes without
+    sensor depth: a grid of density values over the field's box, learned from the field's own
+    density, whose occupied cells (density above a threshold, dilated) are the OccupancyGrid that
+    `bands` marches, so that sample placement is that of depth-guided sampling.
+
+    - Cells that no training camera sees (centre outside every image, or nearer than near / farther
+      than far) hold -1 and are never occupied (Instant-NGP marks them so too).
+    - Until its first update the grid is empty: every ray misses it and takes (near, far), i.e.
+      stratified samples (the warm-up, VolumetricConfig.grid_warmup).
+    - `update`: every visible cell's value decays by `decay` (0.95), then each chosen cell takes the
+      maximum of its value and the field's density at a uniform random point inside it. The first
+      update chooses every visible cell; later ones a share of them, half uniformly among the
+      visible cells and half among the occupied ones (Instant-NGP's split).
+    - Occupied: density > min(sigma_t, mean density of the visible cells), sigma_t =
+      -ln(1 - opacity) / voxel, the density at which one voxel's length of ray is `opacity` opaque.
+      Instant-NGP thresholds the opacity 0.01 of its smallest ray-marching step (sqrt(3)/1024 of a
+      unit box, sigma_t = 0.01 x 1024 / sqrt(3)); our rays take a few samples per band, not a fixed
+      step, so the length is the voxel's edge (in metres: our density is per metre). The mean
+      (instant-ngp's code, min(threshold, mean)) keeps an undertrained field's grid from emptying.
+
+    `state()` holds the density too, so that a checkpoint resumes the learned grid exactly.
+    """
+
+    def __init__(
+        self,
+        density: torch.Tensor,
+        lo: torch.Tensor,
+        voxel: float,
+        updates: int = 0,
+        opacity: float = 0.01,
+        dilation: int = 0,
+        occupied: torch.Tensor | None = None,
+    ):
+        self.density = density  # [X, Y, Z] float32; -1 = no training camera sees the cell
+        self.updates = int(updates)
+        self.opacity, self.dilation = float(opacity), int(dilation)
+        occ = occupied if occupied is not None else self.occupancy(density, voxel, self.opacity, self.dilation, self.updates)
+        super().__init__(occ, lo, voxel)
+
+    @classmethod
+    def over_box(
+        cls, box: np.ndarray, resolution: int, cameras: tuple[np.ndarray, np.ndarray, tuple[int, int]], near: float, far: float,
+        opacity: float = 0.01, dilation: int = 0,
+    ) -> "DensityGrid":
+        """An empty grid over `box` [2, 3]: `resolution` cubic cells along its longest extent.
+        cameras: (K [N, 3, 3], camera-to-world [N, 4, 4], (width, height)) of the training frames."""
+        box = torch.as_tensor(np.asarray(box, dtype=np.float32))
+        lo, hi = box[0], box[1]
+        voxel = max(float((hi - lo).max()) / resolution, 1e-6)
+        dims = torch.ceil((hi - lo) / voxel).long().clamp(min=1)
+        density = torch.zeros(tuple(dims.tolist()), dtype=torch.float32)
+        centres = lo + (cls._coords(dims, torch.arange(density.numel())) + 0.5) * voxel
+        seen = torch.zeros(density.numel(), dtype=torch.bool)
+        K, c2w, (w, h) = cameras
+        for k, pose in zip(torch.as_tensor(np.asarray(K, np.float32)), torch.as_tensor(np.asarray(c2w, np.float32))):
+            cam = (centres - pose[:3, 3]) @ pose[:3, :3]  # world -> camera (OpenCV: z forward)
+            z = cam[:, 2]
+            u = k[0, 0] * cam[:, 0] / z + k[0, 2]
+            v = k[1, 1] * cam[:, 1] / z + k[1, 2]
+            seen |= (z >= near) & (z <= far) & (u >= 0) & (u <= w) & (v >= 0) & (v <= h)
+        density.view(-1)[~seen] = -1.0
+        return cls(density, lo, voxel, 0, opacity, dilation)
+
+    @staticmethod
+    def _coords(dims: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+        """Integer cell coordinates [M, 3] (float32) of flat cell indices."""
+        yz = int(dims[1]) * int(dims[2])
+        return torch.stack([flat // yz, (flat // int(dims[2])) % int(dims[1]), flat % int(dims[2])], -1).to(torch.float32)
+
+    @staticmethod
+    def threshold(density: torch.Tensor, voxel: float, opacity: float) -> float:
+        """The density above which a cell is occupied (the class docstring)."""
+        sigma_t = -float(np.log1p(-opacity)) / voxel
+        seen = density[density >= 0]
+        return min(sigma_t, float(seen.mean())) if len(seen) else sigma_t
+
+    @classmethod
+    def occupancy(cls, density: torch.Tensor, voxel: float, opacity: float, dilation: int, updates: int) -> torch.Tensor:
+        """The occupied cells [X, Y, Z] bool: none before the first update (the warm-up)."""
+        if updates == 0:
+            return torch.zeros(density.shape, dtype=torch.bool, device=density.device)
+        occ = density > cls.threshold(density, voxel, opacity)
+        if dilation > 0:
+            k = 2 * dilation + 1
+            grown = torch.nn.functional.max_pool3d(occ.to(torch.float32)[None, None], k, stride=1, padding=dilation)[0, 0] > 0
+            occ = grown & (density >= 0)
+        return occ
+
+    def choose_cells(self, share: float, generator: torch.Generator) -> torch.Tensor:
+        """Flat indices of the cells an update evaluates: every visible cell at the first update,
+        later round(share x visible) cells, half uniformly among the visible ones and half among
+        the occupied ones (with repeats)."""
+        flat = self.density.view(-1)
+        visible = torch.nonzero(flat >= 0).squeeze(1)
+        if self.updates == 0 or share >= 1:
+            return visible
+        n = max(1, int(round(share * len(visible))))
+        dev = flat.device
+        pick = [visible[torch.randint(len(visible), (n - n // 2,), generator=generator, device=dev)]]
+        occupied = torch.nonzero(self.occupied.view(-1)).squeeze(1)
+        if len(occupied):
+            pick.append(occupied[torch.randint(len(occupied), (n // 2,), generator=generator, device=dev)])
+        return torch.cat(pick)
+
+    def update(self, density_fn, cells: torch.Tensor, decay: float, generator: torch.Generator) -> None:
+        """One update (the class docstring): decay, then each of `cells` takes max(its value, the
+        density `density_fn(points [M, 3]) -> [M]` at a uniform random point inside it)."""
+        flat = self.density.view(-1)
+        dims = torch.tensor(self.density.shape, device=flat.device)
+        u = torch.rand((len(cells), 3), generator=generator, device=flat.device)
+        pts = self.lo + (self._coords(dims, cells).to(flat.device) + u) * self.voxel
+        sigma = density_fn(pts).to(torch.float32)
+        seen = flat >= 0
+        flat.copy_(torch.where(seen, flat * decay, flat))
+        flat.scatter_reduce_(0, cells, sigma, "amax")
+        self.updates += 1
+        self.occupied = self.occupancy(self.density, self.voxel, self.opacity, self.dilation, self.updates)
+        self.distance = self._chebyshev_distance(self.occupied)
+
+    def to(self, device: torch.device | str) -> "DensityGrid":
+        return DensityGrid(self.density.to(device), self.lo.to(device), self.voxel, self.updates, self.opacity,
+                           self.dilation, self.occupied.to(device))
+
+    def state(self) -> dict:
+        return super().state() | {"density": self.density.cpu(), "updates": self.updates, "opacity": self.opacity,
+                                  "dilation": self.dilation}
+
+    @classmethod
+    def from_state(cls, state: dict, device: torch.device | str) -> "DensityGrid":
+        occ = OccupancyGrid.from_state({k: state[k] for k in ("bits", "shape", "lo", "voxel")}, device).occupied
+        return cls(state["density"].to(device), state["lo"].to(device), state["voxel"], state["updates"], state["opacity"],
+                   state["dilation"], occ)

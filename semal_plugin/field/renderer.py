@@ -48,13 +48,25 @@ class VolumetricConfig(FieldConfig):
     density_activation: Literal["relu", "softplus", "exp"] = "relu"
     """raw density to sigma: relu (the paper), softplus (cannot start dead without noise), exp (Instant-NGP, clamped)"""
     depth_guided: bool = False
-    """sample only the occupied runs of an occupancy grid built from sensor depth (docs/departures.md#depth-guided-sampling; the paper: off)"""
+    """sample only the occupied runs of an occupancy grid, from sensor depth or learned (grid_source; docs/departures.md#depth-guided-sampling; the paper: off)"""
+    grid_source: Literal["auto", "depth", "learned"] = "auto"
+    """where the occupancy grid comes from: depth = built once from sensor depth, learned = from the field's density while it trains (Instant-NGP's density grid, docs/departures.md#learned-occupancy), auto = depth where the scene has it, else learned"""
     grid_resolution: int = 128
-    """occupancy grid: voxels along the longest scene extent"""
+    """occupancy grid: voxels along the longest scene extent (2..1024)"""
     grid_dilation: int = 1
-    """occupancy grid: voxels of dilation around the observed surface points"""
+    """occupancy grid: voxels of dilation around the observed surface points (or the learned occupied cells)"""
     grid_runs: int = 2
     """occupied runs along a ray that share its samples (2: rays grazing a silhouette)"""
+    grid_warmup: int = 256
+    """learned grid: steps of stratified samples over near..far before its first update (Instant-NGP: 256)"""
+    grid_update_every: int = 16
+    """learned grid: steps between its updates (Instant-NGP: 16)"""
+    grid_update_share: float = 0.5
+    """learned grid: share of the visible cells an update after the first evaluates, half uniformly, half among the occupied (Instant-NGP: 1/2)"""
+    grid_decay: float = 0.95
+    """learned grid: decay of every cell's density at each update (Instant-NGP: 0.95)"""
+    grid_opacity: float = 0.01
+    """learned grid: a cell is occupied where one voxel's length of ray is at least this opaque, or its density above the mean (Instant-NGP: 0.01)"""
 
     # Optimisation: Adam at lr * lr_decay_rate ** (step / lr_decay_steps); the rays a step draws.
     steps: int = 100_000

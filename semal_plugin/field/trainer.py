@@ -82,6 +82,9 @@ class TrainingData:
         self.table = None
         self._ahead: list[Batch] = []  # drawn steps not handed out yet
         n_pixels = n * h * w
+        # A learned grid (DensityGrid) changes at each update, and the bands with it (regrid): there
+        # `rays_to_draw` is the rays drawn between two updates, so the table is rebuilt only where
+        # that costs less than marching the rays drawn (docs/performance.md#without-sensor-depth).
         if grid is not None and n_pixels <= rays_to_draw and n_pixels * (10 + 2 * runs) * 4 <= TABLE_MAX_BYTES:
             all_px = torch.arange(n_pixels, device=device)
             rows = []
@@ -91,6 +94,24 @@ class TrainingData:
                 a, b, _ = grid.bands(o, d, scene.near, scene.far, runs)
                 rows.append(torch.cat([o, d, a, b] + self._targets(px), 1))
             self.table = torch.cat(rows)
+
+    def regrid(self, grid: OccupancyGrid) -> None:
+        """Use `grid` from now on (a learned grid after its update): the table's bands, and those of
+        the steps drawn ahead, become those of a fresh march through it."""
+        self.grid = grid
+        k = self.runs
+        if self.table is not None:
+            for i in range(0, len(self.table), 1 << 16):
+                rows = self.table[i : i + (1 << 16)]
+                a, b, _ = grid.bands(rows[:, :3], rows[:, 3:6], self.near, self.far, k)
+                rows[:, 6 : 6 + 2 * k] = torch.cat([a, b], 1)
+        if self._ahead:
+            o = torch.cat([b.origins for b in self._ahead])
+            d = torch.cat([b.dirs for b in self._ahead])
+            t0, t1, _ = grid.bands(o, d, self.near, self.far, k)
+            for b, a0, a1 in zip(self._ahead, t0.split([len(b.origins) for b in self._ahead]),
+                                 t1.split([len(b.origins) for b in self._ahead])):
+                b.band = (a0, a1)
 
     def _targets(self, flat: torch.Tensor) -> list[torch.Tensor]:
         """Colour in [0, 1] and (when the scene has it) sensor depth of flat pixels, [N, 3] + [N, 1]."""
@@ -231,6 +252,9 @@ def train_steps(field: "VolumetricField", data: TrainingData, steps: int, progre
             lr = field.lr_at(field.step)
             for g in opt.param_groups:
                 g["lr"] = lr * g.get("lr_scale", 1.0)
+            if field.grid_due():  # the learned grid's update, and the bands through it (regrid)
+                field.update_grid()
+                data.regrid(field.grid)
             opt.zero_grad(set_to_none=True)
             loss = step(data.sample(cfg, field._gen))
             field.step += 1

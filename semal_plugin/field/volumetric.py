@@ -41,8 +41,8 @@ from ..scene import Scene
 from .base import TrainStats, check_bounds, fit_in_steps
 from .checkpoint import config_from_dict, export_onnx, read_checkpoint, save_checkpoint
 from .flat_adam import FlatAdam
-from .occupancy import OccupancyGrid
-from .renderer import VolumetricConfig, VolumetricRenderer
+from .occupancy import DensityGrid, OccupancyGrid
+from .renderer import VolumetricConfig, VolumetricRenderer, activate_density
 from .trainer import TrainingData, train_steps
 
 
@@ -107,26 +107,68 @@ class VolumetricField(VolumetricRenderer):
         check_bounds(config, {  # option: (lowest allowed value, whether the lowest itself is allowed)
             "steps": (0, True), "rays_per_step": (1, True), "images_per_step": (0, True), "lr": (0, False),
             "lr_decay_rate": (0, False), "lr_decay_steps": (0, False), "semantic_weight": (0, True),
-            "n_coarse": (1, True), "n_fine": (0, True), "sigma_noise_std": (0, True), "grid_resolution": (1, True),
+            "n_coarse": (1, True), "n_fine": (0, True), "sigma_noise_std": (0, True), "grid_resolution": (2, True),
             "grid_dilation": (0, True), "grid_runs": (1, True), "depth_weight": (0, True),
             "labelled_ray_fraction": (0, True), "chunk_samples": (1, True), "train_chunk_samples": (0, True),
             "semantic_smoothness": (0, True), "smoothness_radius": (0, False), "smoothness_colour_tau": (0, False),
-        }, {"labelled_ray_fraction": 1})
+            "grid_warmup": (0, True), "grid_update_every": (1, True), "grid_update_share": (0, False), "grid_decay": (0, True),
+            "grid_opacity": (0, False),
+        }, {"labelled_ray_fraction": 1, "grid_resolution": 1024, "grid_update_share": 1, "grid_decay": 1, "grid_opacity": 0.999})
 
     @classmethod
     def create(cls, scene: Scene, config: VolumetricConfig, device: torch.device, seed: int) -> "VolumetricField":
         points = scene.points(scene.train_ids)
+        bounds = scene.bounds(scene.train_ids, points)
         grid = None
-        if config.depth_guided and points is not None:
+        source = config.grid_source
+        if source == "auto":
+            source = "depth" if points is not None else "learned"
+        if config.depth_guided and source == "learned":
+            # Instant-NGP's density grid over the field's box (without depth: the view frusta cut
+            # at far), empty until its first update (docs/departures.md#learned-occupancy).
+            ids = scene.train_ids
+            cameras = (scene.intrinsics[ids], scene.poses[ids], scene.image_size)
+            grid = DensityGrid.over_box(bounds, config.grid_resolution, cameras, scene.near, scene.far, config.grid_opacity,
+                                        config.grid_dilation)
+        elif config.depth_guided and points is not None:
             grid = OccupancyGrid.from_points(points, config.grid_resolution, config.grid_dilation)
         elif config.depth_guided:
             warnings.warn(
-                f"scene '{scene.name}' has no sensor depth: depth-guided sampling falls back to "
-                f"{config.n_coarse} stratified samples over near..far, expect a poor field",
+                f"scene '{scene.name}' has no sensor depth: depth-guided sampling (--model-config.grid-source depth) falls "
+                f"back to {config.n_coarse} stratified samples over near..far, expect a poor field",
                 stacklevel=2,
             )
-        bounds = scene.bounds(scene.train_ids, points)
         return cls(config, scene.num_classes, scene.near, scene.far, bounds, grid, torch.device(device), seed)
+
+    # ----- the learned grid (docs/departures.md#learned-occupancy) -------------------------------
+    @property
+    def learned_grid(self) -> DensityGrid | None:
+        return self.grid if isinstance(self.grid, DensityGrid) else None
+
+    def grid_due(self) -> bool:
+        """Whether the learned grid updates before the step `self.step`: at grid_warmup, then every
+        grid_update_every steps."""
+        cfg = self.config
+        s = self.step - cfg.grid_warmup
+        return self.learned_grid is not None and s >= 0 and s % cfg.grid_update_every == 0
+
+    def grid_density(self, points: torch.Tensor) -> torch.Tensor:
+        """The field's density (activated, no noise) at world points [M, 3]: of the fine network
+        where there is one (it renders), else the coarse; in chunks of chunk_samples."""
+        net = self.fine if self.fine is not None else self.coarse
+        view = torch.tensor([[0.0, 0.0, 1.0]], device=self._device)
+        out = []
+        with torch.inference_mode():
+            for i in range(0, len(points), self.config.chunk_samples):
+                raw, _, _ = self.evaluate_points(net, points[None, i : i + self.config.chunk_samples], view)
+                out.append(activate_density(raw[0], self.config.density_activation))
+        return torch.cat(out) if out else torch.zeros(0, device=self._device)
+
+    def update_grid(self) -> None:
+        """One update of the learned grid from the field's density (DensityGrid.update)."""
+        grid = self.learned_grid
+        cells = grid.choose_cells(self.config.grid_update_share, self._gen)
+        grid.update(self.grid_density, cells, self.config.grid_decay, self._gen)
 
     # ----- training ----------------------------------------------------------------------------
     @property
@@ -142,7 +184,10 @@ class VolumetricField(VolumetricRenderer):
     def prepare_training(self, scene: Scene, labels: np.ndarray) -> TrainingData:
         """The training frames on the device (and their grid bands): fit's setup, split out so that
         `bench train` can time the steps alone."""
-        rays = self.config.steps * self.config.rays_per_step
+        cfg = self.config
+        # A learned grid changes every grid_update_every steps: the rays drawn between two updates
+        # decide whether its per-pixel table pays (TrainingData).
+        rays = (cfg.grid_update_every if self.learned_grid is not None else cfg.steps) * cfg.rays_per_step
         return TrainingData(scene, np.asarray(labels), self._device, self.grid, self.config.grid_runs, rays)
 
     def train_steps(self, data: TrainingData, steps: int, progress: bool = False) -> TrainStats:
