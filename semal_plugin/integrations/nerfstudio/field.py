@@ -162,6 +162,7 @@ class NerfstudioField(FieldModel):
         if not config.nerfstudio_config:
             return config
         try:
+            require_nerfstudio()  # nerfstudio imported without its import-time warnings, before our one sentence
             trainer = read_trainer_config(Path(config.nerfstudio_config))
         except InputError:
             return config
