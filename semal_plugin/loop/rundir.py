@@ -31,6 +31,7 @@ anywhere resumes exactly (`--resume DIR`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +42,7 @@ from ..atomic import atomic_save_npy, atomic_write, atomic_write_json
 from ..errors import InputError
 from ..field import FieldModel, get_adapter, resolve_device
 from ..scene import Scene
-from .config import RunConfig, working_scene
+from .config import RunConfig, source_scene, working_size
 from .pool import LabelledPool
 from .regions import Regions
 
@@ -184,14 +185,23 @@ def _check_stored_types(config: RunConfig, path: Path) -> None:
 
 @dataclass
 class OpenRun:
-    """A run directory opened for reading (export, view, report)."""
+    """A run directory opened for reading (export, view, report); its scene loads when first asked for."""
 
     run: RunDir
     config: RunConfig
-    scene: Scene
     regions: Regions
     pool_round_of: np.ndarray
     device: str = "auto"
+
+    @functools.cached_property
+    def source_scene(self) -> Scene:
+        """The scene at its own resolution (`loop.config.source_scene`)."""
+        return source_scene(self.config)
+
+    @functools.cached_property
+    def scene(self) -> Scene:
+        """The scene at the run's working size, as the run trained on it (`loop.config.working_scene`)."""
+        return self.source_scene.resized(*working_size(self.config, self.source_scene.image_size))
 
     def field(self, k: int) -> FieldModel:
         ckpt = self.run.checkpoint(k)
@@ -214,4 +224,4 @@ def open_run(path: Path, device: str = "auto") -> OpenRun:
     regions = Regions.load(run.regions_path)
     run.check_selections(regions.num_regions)
     pool = LabelledPool.load(run.pool_path)
-    return OpenRun(run, config, working_scene(config), regions, pool.round_of, device)
+    return OpenRun(run, config, regions, pool.round_of, device)

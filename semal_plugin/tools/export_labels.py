@@ -40,7 +40,7 @@ from ..errors import InputError
 from ..field import FieldModel
 from ..geometry.fusion import SemanticTSDF, class_point_cloud, labelled_points
 from ..geometry.rays import frame_rays, to_tensors
-from ..loop.config import source_scene, working_size
+from ..loop.config import working_size
 from ..loop.metrics import SegmentationMetrics, confusion_matrix
 from ..loop.oracle import NOT_LABELLED
 from ..loop.rundir import open_run
@@ -247,7 +247,7 @@ def export_labels(
     k = _latest_field_round(run) if round is None else round
     config = run.config
     fmt = NATIVE_FORMAT[config.data] if fmt == "auto" else fmt
-    scene = source_scene(config)
+    scene = run.source_scene  # the export renders at the scene's own size; the working scene is never loaded
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise InputError(f"--voxel must be a positive size in scene units, got {voxel}")
     chosen, given = _frames(scene, run, k, frames)
