@@ -606,6 +606,7 @@ CASES = [
     Case("resume-missing", lambda c: (["run", "--resume", c.tmp / "nope"], c.tmp / "nope"), "not a run directory"),
     Case("resume-config-list", _on_run(_write("config.json", "[]"), "run", "--resume", "RUN"), "not a valid run config"),
     Case("resume-config-rounds-a-word", _on_run(_config_value("rounds", "two"), "run", "--resume", "RUN"), "'rounds' must be int, got \"two\""),
+    Case("resume-field-truncated", _on_run(_truncate("rounds/1/field.ckpt"), "run", "--resume", "RUN", "--rounds", "3"), "rounds/1/field.ckpt"),
     Case("resume-regions-truncated", _on_run(_truncate("regions.npz"), "run", "--resume", "RUN", "--rounds", "3"), "regions.npz: not a readable region file"),
     Case("label-regions-truncated", _on_person(_truncate("regions.npz"), "label", "--run", "RUN"), "regions.npz: not a readable region file"),
     Case("person-label-file-class-outside", _on_person(_label_file_value(77), "run", "--resume", "RUN"), "holds the value 77, but the run has"),

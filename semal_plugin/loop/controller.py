@@ -152,6 +152,7 @@ class Loop:
         self.stop_after = stop_after  # finish at most this many rounds now; config.rounds stays the run's target
         self.console = console or Console()
         self.field: FieldModel | None = None
+        self.stored_fields: dict[int, FieldModel] = {}  # loaded by open() on a resume (load_needed_fields)
         self.oracle = None  # GroundTruthOracle; PersonOracle of the round, once a round has begun
         self.store = None  # the person's labels (LabelStore), with --oracle person
         self.checked = False  # --resume of a person's run: check_step_labelled let its step through
@@ -211,6 +212,7 @@ class Loop:
         check_budget(config, regions.num_regions)
         if self.resume:  # the stored selections, before anything is written (docs/architecture.md#run-directory)
             rd.check_selections(regions.num_regions)
+            self.stored_fields = self.load_needed_fields(finished_rounds(rd.path))
         if self.person:
             from ..labelling.store import LabelStore
 
@@ -218,6 +220,29 @@ class Loop:
             self.checked = self.resume and check_step_labelled(self.store, finished_rounds(rd.path), config)
         if not len(scene.test_ids) and config.progress:
             self.console.print(f"[yellow]scene '{scene.name}' has no held-out test frames: rounds are trained and select, but mIoU is not evaluated (null)[/]")
+
+    def load_needed_fields(self, finished: int) -> dict:
+        """The stored fields a resume will read (a finished round that has not chosen yet; the last
+        one, for a warm retrain), loaded before anything is written, so a checkpoint that does not
+        load is met while the run directory is untouched."""
+        rd, needed = self.rd, set()
+        for j in range(finished):
+            if j + 1 < self.config.rounds and not rd.selected_path(j).exists() and not (self.field_config is not None and j == finished - 1):
+                needed.add(j)
+        if self.config.retrain == "warm" and finished > 0 and rd.checkpoint(finished - 1).exists():
+            needed.add(finished - 1)
+        out = {}
+        for j in sorted(needed):
+            try:
+                out[j] = self.adapter.load(rd.checkpoint(j), self.device)
+            except InputError:
+                raise
+            except Exception as e:  # a truncated or foreign file: name it (each adapter's load reads its own format)
+                raise InputError(f"{rd.checkpoint(j)}: round {j}'s field does not load ({type(e).__name__}: {e})") from None
+        return out
+
+    def stored_field(self, j: int) -> FieldModel:
+        return self.stored_fields.pop(j) if j in self.stored_fields else self.adapter.load(self.rd.checkpoint(j), self.device)
 
     def open_field_config(self, scene: Scene, finished: int):
         """The outside field's config resolved and checked against the run: the last finished round
@@ -271,7 +296,7 @@ class Loop:
                 if not rd.selected_path(j).exists() and self.field_config is not None and j == self.start - 1:
                     self.choose_with_field_config(j, row)
                 elif not rd.selected_path(j).exists():  # a round finished elsewhere (compare shares round 0)
-                    self.select(self.adapter.load(rd.checkpoint(j), self.device), j, row)
+                    self.select(self.stored_field(j), j, row)
                 self.pool.add(rd.load_ids(rd.selected_path(j)), j + 1)
 
     def choose_with_field_config(self, j: int, row: dict) -> None:
@@ -319,7 +344,7 @@ class Loop:
         torch.manual_seed(config.seed)
         if self.field is None or config.retrain == "scratch":
             if config.retrain == "warm" and k > 0 and rd.checkpoint(k - 1).exists():
-                self.field = self.adapter.load(rd.checkpoint(k - 1), self.device)
+                self.field = self.stored_field(k - 1)
             else:
                 self.field = self.adapter.create(self.scene, config.model_config, self.device, config.seed)
         if config.progress:
