@@ -71,8 +71,10 @@ def read_checkpoint(path: Path, adapter: str) -> dict:
 
 def config_from_dict(config_class: type, values: dict):
     """A config from stored values; keys this version does not know are dropped, missing ones take
-    the class defaults, sequences come back as the tuples the frozen dataclasses hold."""
+    what the class says their absence meant (its STORED_DEFAULTS: the behaviour of the version that
+    wrote them), else the class defaults; sequences come back as the tuples the frozen dataclasses hold."""
     known = {f.name for f in fields(config_class)}
+    values = getattr(config_class, "STORED_DEFAULTS", {}) | dict(values)
     return config_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
 
 

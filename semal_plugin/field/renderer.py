@@ -16,7 +16,7 @@ flushing of denormal gradients come from field/performance.py.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -49,6 +49,9 @@ class VolumetricConfig(FieldConfig):
     """raw density to sigma: relu (the paper), softplus (cannot start dead without noise), exp (Instant-NGP, clamped)"""
     depth_guided: bool = False
     """sample only the occupied runs of an occupancy grid, from sensor depth or learned (grid_source; docs/departures.md#depth-guided-sampling; the paper: off)"""
+    # What a config stored before an option existed meant by its absence (field.checkpoint.config_from_dict):
+    # runs and checkpoints from before the learned grid sampled as grid_source="depth" does.
+    STORED_DEFAULTS: ClassVar[dict] = {"grid_source": "depth"}
     grid_source: Literal["auto", "depth", "learned"] = "auto"
     """where the occupancy grid comes from: depth = built once from sensor depth, learned = from the field's density while it trains (Instant-NGP's density grid, docs/departures.md#learned-occupancy), auto = depth where the scene has it, else learned"""
     grid_resolution: int = 128

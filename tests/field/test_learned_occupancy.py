@@ -140,3 +140,18 @@ def test_run_without_depth_trains_with_the_learned_grid_better_than_stratified_s
     with pytest.warns(UserWarning, match="has no sensor depth"):
         stratified = _run_miou(tiny_scene_dir, tmp_path / "stratified", "--model-config.grid-source", "depth")
     assert learned > stratified + 0.01, (learned, stratified)
+
+
+def test_a_config_stored_before_grid_source_keeps_sampling_as_it_did():
+    """A run or checkpoint written before the learned grid has no grid_source: it meant "depth"
+    (a scene without depth kept the stratified fallback), not today's "auto"."""
+    from semal_plugin.field.checkpoint import config_from_dict
+    from semal_plugin.loop.config import RunConfig
+
+    stored = dataclasses.asdict(SemanticNeRF.preset("tiny"))
+    del stored["grid_source"]
+    assert config_from_dict(SemanticNeRF.config_class, stored).grid_source == "depth"
+    run = RunConfig.from_json({"model": "semantic_nerf", "model_config": stored})
+    assert run.model_config.grid_source == "depth"
+    fresh = dataclasses.asdict(SemanticNeRF.preset("tiny"))
+    assert config_from_dict(SemanticNeRF.config_class, fresh).grid_source == fresh["grid_source"] == "auto"  # stored: kept
