@@ -9,7 +9,7 @@ OUT/suite-config.json fixes the scenes and the development list when the suite s
 suite may add scenes but neither drop one nor change one, and its --development is the stored one.
 OUT/suite.md and suite.json report labels to match Random and the area under the curve with
 bootstrap intervals over seeds, and a summary over the held-out scenes
-(report.suite_report; docs/results.md#the-scene-suite).
+(suite_report.suite_report; docs/results.md#the-scene-suite).
 """
 
 from __future__ import annotations
@@ -204,7 +204,8 @@ def _specs(sweep: SweepConfig):
 def suite(config: SuiteConfig, console) -> dict:
     """`semal-plugin suite`: check every scene's sweep, fix the suite's config, run the scenes in
     order (each a compare), and rewrite OUT/suite.{md,json} after each scene."""
-    from .report import ROLES, load_results, suite_report, write_suite_report
+    from .report import load_results
+    from .suite_report import ROLES, suite_report, write_suite_report
 
     out = Path(config.output)
     check_suite_output(out)

@@ -9,7 +9,7 @@ working size to the scene's size by nearest neighbour, keep what was given (void
 Written, into a new folder (a folder that holds anything is refused, so a user's labels are never
 overwritten; the export is assembled in a temporary sibling and renamed when complete):
 
-- the class maps in the scene's own format and raw ids (FORMATS), so the folder loads back as a
+- the class maps in the scene's own format and raw ids (label_formats.FORMATS), so the folder loads back as a
   scene (`--data replica|scannet|nerfstudio --data-path OUT`) or drops in beside the original;
 - confidence/<frame>.png: uint8, 255 x (1 - entropy / log C) (or the top softmax), 255 where given;
 - legend.json: classes (id, raw id, name, colour), per frame how many pixels were given, given void
@@ -20,10 +20,8 @@ overwritten; the export is assembled in a temporary sibling and renamed when com
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import re
 import shutil
 import time
 from dataclasses import dataclass
@@ -49,31 +47,12 @@ from ..scene.io import check_rigid
 from ..scene.replica import read_traj
 from ..scene.scene import VOID
 from .export import class_palette
+from .label_formats import NATIVE_FORMAT, PNG_VOID, RAW_VOID, Frame, Writer, check_format, frame_number, write_png
 
 Format = Literal["auto", "replica", "scannet", "nerfstudio", "png"]
-FORMATS = ("replica", "scannet", "nerfstudio", "png")
-NATIVE_FORMAT = {"synthetic": "replica", "replica": "replica", "scannet": "scannet", "nerfstudio": "nerfstudio"}
 Confidence = Literal["entropy", "softmax"]
-RAW_VOID = 0  # the raw id of void in every layout we write (Replica's, ScanNet's, our nerfstudio loader's default)
-PNG_VOID = 255  # `png` format: class index per pixel, 255 = void (at most 255 classes)
 REVIEW_FRAMES, REVIEW_REGIONS = 20, 50
 DEFAULT_MAP_POINTS = 2_000_000
-GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])  # nerfstudio's camera axes (semal_plugin.scene.nerfstudio)
-
-
-@dataclass
-class Frame:
-    """One exported frame at the scene's own size."""
-
-    name: str  # file stem in the export
-    number: int | None  # the integer the Replica / ScanNet layouts name it by
-    pose: np.ndarray
-    K: np.ndarray
-    image: np.ndarray | None  # [H, W, 3] uint8; None: a novel view (rendered colour is written)
-    depth: np.ndarray | None  # sensor depth, metres
-    truth: np.ndarray | None  # the scene's labels (0..C-1, -1 void) where it has them
-    train_index: int | None  # position among the training frames (their regions and given labels)
-    split: str  # train, test or view
 
 
 def compose(logits: torch.Tensor, given: np.ndarray, confidence: Confidence) -> tuple[np.ndarray, np.ndarray]:
@@ -101,112 +80,6 @@ def read_trajectory(path: Path) -> np.ndarray:
     for i, pose in enumerate(poses):
         check_rigid(pose, f"{path}, line {i + 1}")
     return poses
-
-
-def _frame_number(name: str) -> int | None:
-    m = re.fullmatch(r"(?:rgb_)?(\d+)", name)
-    return int(m.group(1)) if m else None
-
-
-def _png(path: Path, image: np.ndarray) -> None:
-    ok, buf = cv2.imencode(".png", image[..., ::-1] if image.ndim == 3 else image)
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(buf.tobytes())
-
-
-def _depth_mm(depth: np.ndarray) -> np.ndarray:
-    return np.clip(np.round(np.nan_to_num(depth) * 1000.0), 0, 65535).astype(np.uint16)
-
-
-class Writer:
-    """Writes the frames of one format under `root`; `finish` writes the per-scene files."""
-
-    def __init__(self, fmt: str, root: Path, scene: Scene):
-        self.fmt, self.root, self.scene = fmt, root, scene
-        self.raw = np.asarray(scene.class_ids, np.int64)
-        self.frames: list[tuple[Frame, bool]] = []  # (frame, written with depth)
-
-    def raw_map(self, labels: np.ndarray) -> np.ndarray:
-        """Class indices -> the scene's raw ids (void -> RAW_VOID), uint8 where they fit."""
-        raw = np.where(labels >= 0, self.raw[np.clip(labels, 0, None)], RAW_VOID)
-        return raw.astype(np.uint8 if self.raw.max(initial=0) < 256 else np.uint16)
-
-    def write(self, f: Frame, labels: np.ndarray, rgb: np.ndarray, depth: np.ndarray | None) -> None:
-        r = self.root
-        if self.fmt == "replica":
-            seq = r / "Sequence_1"
-            _png(seq / "rgb" / f"rgb_{f.number}.png", rgb)
-            _png(seq / "semantic_class" / f"semantic_class_{f.number}.png", self.raw_map(labels))
-            if depth is not None:
-                _png(seq / "depth" / f"depth_{f.number}.png", _depth_mm(depth))
-        elif self.fmt == "scannet":
-            _png(r / "color" / f"{f.number}.png", rgb)
-            _png(r / "label-filt" / f"{f.number}.png", self.raw_map(labels).astype(np.uint16))
-            (r / "pose").mkdir(parents=True, exist_ok=True)
-            np.savetxt(r / "pose" / f"{f.number}.txt", f.pose, fmt="%.10f")
-            if depth is not None:
-                _png(r / "depth" / f"{f.number}.png", _depth_mm(depth))
-        elif self.fmt == "nerfstudio":
-            _png(r / "images" / f"{f.name}.png", rgb)
-            _png(r / "semantics" / f"{f.name}.png", self.raw_map(labels))
-            if depth is not None:
-                _png(r / "depth" / f"{f.name}.png", _depth_mm(depth))
-        else:
-            index = np.where(labels >= 0, labels, PNG_VOID).astype(np.uint8)
-            _png(r / "labels" / f"{f.name}.png", index)
-            palette = class_palette(self.scene.num_classes)
-            _png(r / "colour" / f"{f.name}.png", np.where((labels >= 0)[..., None], palette[np.clip(labels, 0, None)], 0).astype(np.uint8))
-        self.frames.append((f, depth is not None))
-
-    def finish(self) -> None:
-        r, names = self.root, {int(i): n for i, n in zip(self.raw, self.scene.class_names)}
-        frames = [f for f, _ in self.frames]
-        if self.fmt == "replica":
-            last = max(f.number for f in frames)
-            traj = np.full((last + 1, 4, 4), np.nan)  # lines of frames not exported: no pose
-            for f in frames:
-                traj[f.number] = f.pose
-            np.savetxt(r / "Sequence_1" / "traj_w_c.txt", traj.reshape(-1, 16), fmt="%.10f")
-            atomic_write_json(r / "Sequence_1" / "classes.json", {str(i): n for i, n in names.items()})
-        elif self.fmt == "scannet":
-            (r / "intrinsic").mkdir(parents=True, exist_ok=True)
-            K = np.eye(4)
-            K[:3, :3] = frames[0].K
-            K[0, 2] -= 0.5  # ScanNet's K puts pixel centres at integers (ours at +0.5)
-            K[1, 2] -= 0.5
-            np.savetxt(r / "intrinsic" / "intrinsic_color.txt", K, fmt="%.10f")
-        elif self.fmt == "nerfstudio":
-            h, w = self.scene.image_size[::-1]
-            entries = []
-            for f, has_depth in self.frames:
-                e = {"file_path": f"images/{f.name}.png", "semantic_path": f"semantics/{f.name}.png",
-                     "transform_matrix": (f.pose @ GL_FROM_CV).tolist(),
-                     "fl_x": float(f.K[0, 0]), "fl_y": float(f.K[1, 1]), "cx": float(f.K[0, 2]), "cy": float(f.K[1, 2]), "w": w, "h": h}
-                if has_depth:
-                    e["depth_file_path"] = f"depth/{f.name}.png"
-                entries.append(e)
-            split = {s: [f"images/{f.name}.png" for f in frames if f.split == s] for s in ("train", "test")}
-            doc = {"camera_model": "PINHOLE", "frames": entries}
-            if split["train"] and split["test"]:
-                doc |= {"train_filenames": split["train"], "test_filenames": split["test"]}
-            atomic_write_json(r / "transforms.json", doc)
-            stuff = [names.get(i, "void" if i == RAW_VOID else f"class_{i}") for i in range(int(self.raw.max()) + 1)]
-            atomic_write_json(r / "panoptic_classes.json", {"stuff": stuff})
-
-
-def _check_format(fmt: str, scene: Scene, frames: list[Frame], kind: str) -> None:
-    if fmt in ("replica", "scannet"):
-        bad = next((f.name for f in frames if f.number is None), None)
-        if bad is not None:
-            raise InputError(f"--format {fmt} names frames by number, but frame '{bad}' of this {kind} scene has none: "
-                             "use --format nerfstudio or png")
-    if RAW_VOID in scene.class_ids and fmt != "png":
-        raise InputError(f"--format {fmt} writes void as raw id {RAW_VOID}, which this scene uses for the class "
-                         f"'{scene.class_names[scene.class_ids.index(RAW_VOID)]}': use --format png")
-    if fmt == "png" and scene.num_classes > PNG_VOID:
-        raise InputError(f"--format png holds at most {PNG_VOID} classes in 8 bits, this scene has {scene.num_classes}")
 
 
 def _new_folder(out: Path) -> None:
@@ -251,7 +124,7 @@ def export_labels(
     if voxel is not None and not (math.isfinite(voxel) and voxel > 0):
         raise InputError(f"--voxel must be a positive size in scene units, got {voxel}")
     chosen, given = _frames(scene, run, k, frames)
-    _check_format(fmt, scene, chosen, config.data)
+    check_format(fmt, scene, chosen, config.data)
     regions = run.regions.maps
     size = working_size(config, scene.image_size)
     if regions.shape != (len(scene.train_ids), size[1], size[0]):
@@ -320,7 +193,7 @@ def _frames(scene: Scene, run, k: int, which: str) -> tuple[list[Frame], Given]:
     out = []
     for fid in map(int, ids):
         t, name = train_pos.get(fid), scene.frame_names[fid]
-        out.append(Frame(name, _frame_number(name), scene.poses[fid], scene.intrinsics[fid], scene.images[fid],
+        out.append(Frame(name, frame_number(name), scene.poses[fid], scene.intrinsics[fid], scene.images[fid],
                          None if scene.depths is None else scene.depths[fid], scene.labels[fid] if has_truth else None,
                          t, "train" if t is not None else "test"))
     return out, given
@@ -363,7 +236,7 @@ def _write(root: Path, scene: Scene, field: FieldModel, frames: list[Frame], giv
         # Sensor depth where the scene has it (its holes stay holes), the field's depth where not.
         depth = f.depth if f.depth is not None else rendered_depth
         writer.write(f, labels, rgb, depth if (f.depth is not None or f.image is None) else None)
-        _png(root / "confidence" / f"{f.name}.png", conf)
+        write_png(root / "confidence" / f"{f.name}.png", conf)
         n_void = int((given == VOID).sum())
         per_frame.append({"frame": f.name, "split": f.split, "given": int(has.sum()) - n_void, "given_void": n_void,
                           "predicted": int((~has).sum()),

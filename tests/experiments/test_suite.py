@@ -14,12 +14,11 @@ import pytest
 
 from semal_plugin.cli.main import main
 from semal_plugin.errors import InputError
-from semal_plugin.experiments.report import (
-    RunResult,
+from semal_plugin.experiments.report import RunResult, fraction_to_reach
+from semal_plugin.experiments.suite_report import (
     area_under_curve,
     distinct_resamples,
     first_reach,
-    fraction_to_reach,
     interval,
     suite_report,
     suite_scene_block,
@@ -100,7 +99,7 @@ def test_an_interval_with_never_known_answer():
     assert e["never_share"] == pytest.approx(0.25, abs=0.02)
     report = suite_report([{"name": "room", "spec": "room:0", "role": "held_out", "results": runs("random", [RANDOM] * 2)
                             + runs("entropy", [[0.5, 0.8, 0.85, 0.9], [0.5, 0.6, 0.65, 0.7]])}])
-    from semal_plugin.experiments.report import suite_md
+    from semal_plugin.experiments.suite_report import suite_md
 
     md = suite_md(report)
     assert "| Entropy | 20.00% | [10.00%, never] |" in md
@@ -164,7 +163,7 @@ def test_the_summary_counts_held_out_scenes_only():
     # AUC by hand (trapezoid over equal steps): Entropy 2.35 / 3, maxmin_classbal 2.325 / 3.
     assert s["maxmin_classbal"]["worst_auc_gap_to_best_baseline"] == pytest.approx((2.325 - 2.35) / 3)
     assert [s[n]["auc_within_best"] for n in ("random", "entropy", "maxmin_classbal")] == [0, 1, 0]
-    from semal_plugin.experiments.report import suite_md
+    from semal_plugin.experiments.suite_report import suite_md
 
     md = suite_md(report)
     assert "## dev: development (in-sample)" in md and "## held: held out" in md
