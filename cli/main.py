@@ -112,8 +112,9 @@ class ExportSelection:
 class ExportLabels:
     """Write the labelled scene: every frame's class map at the scene's own size (given labels win
     over the field's), confidence maps, a review list and a semantic 3D map (docs/labelled-scene.md).
-    It renders every pixel of every chosen frame: frames x width x height rays, at the rate
-    `semal-plugin bench render` measures (a 180-frame 320x240 scene is 13.8M rays)."""
+    It renders every pixel of every chosen frame: frames x width x height rays (a 180-frame 320x240
+    scene is 13.8M rays: about 2.2 minutes with the `fast` field, 1.8 with `tiny`, on a 2-core AVX2
+    CPU; `semal-plugin bench export` measures it, docs/performance.md#exporting-the-labelled-scene)."""
 
     run: Path
     """the run directory"""
