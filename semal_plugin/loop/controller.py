@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import torch
 from rich.console import Console
-from rich.table import Table
 
 from ..errors import InputError
 from ..field import FieldModel, get_adapter, resolve_device
 from ..scene import Scene, cache_root
 from ..strategies.base import get_strategy
+from .display import rounds_table
 from .config import RunConfig, working_scene
 from .metrics import evaluate
 from .oracle import GroundTruthOracle, PersonOracle, spent_fraction
@@ -395,21 +395,3 @@ def run(config: RunConfig, resume: bool = False, console: Console | None = None,
     regions of the next round in place of the last finished round's own field
     (docs/nerfstudio.md#a-users-field-chooses-the-next-round)."""
     return Loop(config, resume, console, stop_after, field_config).run()
-
-
-def rounds_table(metrics: dict) -> Table:
-    t = Table(title="active learning rounds")
-    for col in ("round", "labelled", "mIoU", "accuracy", "PSNR", "train s", "score s", "select s"):
-        t.add_column(col, justify="right")
-    for r in metrics["rounds"]:
-        t.add_row(
-            str(r["round"]),
-            f"{100 * r['labelled_fraction']:.2f}%",
-            "-" if r["miou"] is None else f"{100 * r['miou']:.2f}",
-            "-" if r["accuracy"] is None else f"{100 * r['accuracy']:.2f}",
-            "-" if r.get("psnr") is None else f"{r['psnr']:.2f}",
-            f"{r['train_seconds']:.1f}",
-            f"{r['score_seconds']:.2f}",
-            f"{r['select_seconds']:.3f}",
-        )
-    return t
